@@ -1,0 +1,58 @@
+# ft1 — the seed paper's flight test 1 (its Table 2): a chief (the tracker, with the camera) and
+# one deputy (the target), 1 Hz camera, 398 frames, range 84.2 ± 17.1 m, six 360° turns.
+# Copy and edit this file to make your own scenario; every key is documented in docs/scenarios.md.
+name: ft1
+description: "Paper flight test 1: chief + one deputy, range 84 +/- 17 m, six 360-degree turns"
+seed: 1001
+duration_s: 398.5
+origin: {lat_deg: 40.8520, lon_deg: 14.2681, h_m: 120.0}
+gps_start: {week: 2243, tow_s: 388800.0}
+
+vehicles:
+  - name: chief
+    role: chief
+    sensors: [imu0, mag0, baro0, ahrs0, gnss0, cam0]
+    targets: [deputy1]
+    gnss_antenna_b: [0.0, 0.0, -0.10]
+    imu: {rate_hz: 100}
+    mag: {heading_error_deg: 4.0}
+    ahrs: {heading_bias_deg: 17.0, heading_bias_sigma_deg: 3.0, heading_sigma_deg: 9.0,
+           heading_tau_s: 40.0, tilt_sigma_deg: 0.9, tilt_tau_s: 15.0, noise_deg: 0.35}
+    camera:
+      rate_hz: 1.0
+      mount_rpy_deg: [0.0, 0.0, 0.0]
+      misalignment_sigma_deg: 0.02
+      time_offset_s: 0.001
+      jitter_s: 0.0005
+      intrinsics: [1000.0, 1000.0, 375.5, 239.5]
+      distortion: [-0.12, 0.08, 0.0003, -0.0002]
+      resolution: [752, 480]
+    motion:
+      type: free
+      center_n: [0.0, 0.0, -35.0]
+      wander_sigma_m: [25.0, 25.0, 3.0]
+      wander_knot_s: 30.0
+      jitter_sigma_m: [0.06, 0.06, 0.04]
+      jitter_knot_s: 1.0
+      yaw:
+        mode: track
+        target: deputy1
+        wander_sigma_deg: 2.2
+        wander_knot_s: 1.2
+        turns: {count: 6, duration_s: 5.6, first_s: 25.0, end_margin_s: 15.0}
+
+  - name: deputy1
+    role: deputy
+    sensors: [imu0, gnss0]
+    gnss_antenna_b: [0.0, 0.0, -0.12]
+    motion:
+      type: relative
+      to: chief
+      range: {mean_m: 84.2, sigma_m: 18.0, knot_s: 25.0, min_m: 53.0, max_m: 153.0, exact: true}
+      azimuth: {mean_deg: 0.0, sigma_deg: 35.0, knot_s: 40.0}
+      elevation: {mean_deg: 1.0, sigma_deg: 2.0, knot_s: 15.0}
+      jitter_sigma_m: [0.15, 0.15, 0.1]
+      jitter_knot_s: 1.5
+      yaw: {mode: random, sigma_deg: 40.0, knot_s: 60.0}
+
+link: {rate_hz: 1.0, latency_s: 0.05, latency_jitter_s: 0.01, drop_prob: 0.0}
