@@ -25,9 +25,7 @@ class ConfigError(ValueError):
 def _marks(node: yaml.Node) -> Any:
     """Mirror a composed YAML node tree as (value-with-marks) so lines can be looked up."""
     if isinstance(node, yaml.MappingNode):
-        return {
-            k.value: (k.start_mark.line + 1, _marks(v)) for k, v in node.value if isinstance(k, yaml.ScalarNode)
-        }
+        return {k.value: (k.start_mark.line + 1, _marks(v)) for k, v in node.value if isinstance(k, yaml.ScalarNode)}
     if isinstance(node, yaml.SequenceNode):
         return [(item.start_mark.line + 1, _marks(item)) for item in node.value]
     return None
@@ -80,6 +78,9 @@ class Section:
     def keys(self) -> Iterator[str]:
         return iter(self._data.keys())
 
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._data)
+
     def raw(self) -> dict:
         """The underlying mapping (a shallow copy)."""
         return dict(self._data)
@@ -99,8 +100,15 @@ class Section:
             raise self.error(key, "required key is missing")
         return default
 
-    def float(self, key: str, default: Any = _MISSING, *, min: float | None = None,
-              max: float | None = None, positive: bool = False) -> float:
+    def float(
+        self,
+        key: str,
+        default: Any = _MISSING,
+        *,
+        min: float | None = None,
+        max: float | None = None,
+        positive: bool = False,
+    ) -> float:
         """A finite float with optional bounds."""
         v = self.get(key, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)):

@@ -152,8 +152,14 @@ def ned_to_ecef(p_n: np.ndarray, origin: Origin) -> np.ndarray:
     """
     p_n = np.asarray(p_n, dtype=float)
     x, y, z = pymap3d.ned2ecef(
-        p_n[..., 0], p_n[..., 1], p_n[..., 2], origin.lat_deg, origin.lon_deg, origin.h_m,
-        ell=_ELL, deg=True,
+        p_n[..., 0],
+        p_n[..., 1],
+        p_n[..., 2],
+        origin.lat_deg,
+        origin.lon_deg,
+        origin.h_m,
+        ell=_ELL,
+        deg=True,
     )
     return np.stack(np.broadcast_arrays(x, y, z), axis=-1).astype(float)
 
@@ -171,8 +177,14 @@ def ecef_to_ned(p_e: np.ndarray, origin: Origin) -> np.ndarray:
     """
     p_e = np.asarray(p_e, dtype=float)
     n, e, d = pymap3d.ecef2ned(
-        p_e[..., 0], p_e[..., 1], p_e[..., 2], origin.lat_deg, origin.lon_deg, origin.h_m,
-        ell=_ELL, deg=True,
+        p_e[..., 0],
+        p_e[..., 1],
+        p_e[..., 2],
+        origin.lat_deg,
+        origin.lon_deg,
+        origin.h_m,
+        ell=_ELL,
+        deg=True,
     )
     return np.stack(np.broadcast_arrays(n, e, d), axis=-1).astype(float)
 
@@ -181,8 +193,14 @@ def ned_to_geodetic(p_n: np.ndarray, origin: Origin) -> tuple[np.ndarray, np.nda
     """Local NED (m) → geodetic ``(lat_deg, lon_deg, h_m)``."""
     p_n = np.asarray(p_n, dtype=float)
     lat, lon, h = pymap3d.ned2geodetic(
-        p_n[..., 0], p_n[..., 1], p_n[..., 2], origin.lat_deg, origin.lon_deg, origin.h_m,
-        ell=_ELL, deg=True,
+        p_n[..., 0],
+        p_n[..., 1],
+        p_n[..., 2],
+        origin.lat_deg,
+        origin.lon_deg,
+        origin.h_m,
+        ell=_ELL,
+        deg=True,
     )
     return np.asarray(lat, float), np.asarray(lon, float), np.asarray(h, float)
 

@@ -23,8 +23,7 @@ from vision.camera import PinholeCamera
 __all__ = ["count_turns", "FrameGeometry", "table_statistics"]
 
 
-def count_turns(t: np.ndarray, yaw: np.ndarray, rate_threshold_deg_s: float = 10.0,
-                merge_gap_s: float = 2.0) -> int:
+def count_turns(t: np.ndarray, yaw: np.ndarray, rate_threshold_deg_s: float = 10.0, merge_gap_s: float = 2.0) -> int:
     """Number of full 360° yaw turns in a yaw history.
 
     A turn is a stretch where the yaw rate exceeds ``rate_threshold_deg_s`` (stretches closer
@@ -115,7 +114,8 @@ def table_statistics(geo: FrameGeometry, camera: PinholeCamera, C_bc: np.ndarray
     with np.errstate(invalid="ignore"):
         uv_trk = camera.project(np.where(los_pred[:, 2:3] > 0, los_pred, np.nan))
     e_trk = (uv[1:] - uv_trk)[both]
-    r = np.asarray(geo.range_m, float)[in_fov]
+    # Range statistics over the whole flight (the paper's Figure 10 / Table 2), not only in FOV.
+    r = np.asarray(geo.range_m, float)
     out = {
         "N": int(K),
         "N_IN": int(in_fov.sum()),

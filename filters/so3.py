@@ -41,6 +41,8 @@ __all__ = [
     "quat_to_euler",
     "normalize_dcm",
     "angle_between",
+    "slerp",
+    "interpolate_quaternions",
 ]
 
 _SMALL = 1e-8
@@ -105,9 +107,7 @@ def exp(phi: np.ndarray) -> np.ndarray:
     # Series expansions keep the small-angle branch accurate to machine precision.
     with np.errstate(invalid="ignore", divide="ignore"):
         a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(theta) / np.where(small, 1.0, theta))
-        b = np.where(
-            small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(theta)) / np.where(small, 1.0, theta**2)
-        )
+        b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(theta)) / np.where(small, 1.0, theta**2))
     return np.eye(3) + a * K + b * (K @ K)
 
 
@@ -154,11 +154,7 @@ def right_jacobian(phi: np.ndarray) -> np.ndarray:
     K = skew(phi)
     if theta < 1e-5:
         return np.eye(3) - 0.5 * K + K @ K / 6.0
-    return (
-        np.eye(3)
-        - (1.0 - np.cos(theta)) / theta**2 * K
-        + (theta - np.sin(theta)) / theta**3 * (K @ K)
-    )
+    return np.eye(3) - (1.0 - np.cos(theta)) / theta**2 * K + (theta - np.sin(theta)) / theta**3 * (K @ K)
 
 
 def right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
@@ -278,20 +274,44 @@ def dcm_to_quat(C: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         s0 = np.sqrt(np.maximum(1.0 + tr, 0.0)) * 2.0
         q0 = np.stack(
-            [0.25 * s0, (C[..., 2, 1] - C[..., 1, 2]) / s0, (C[..., 0, 2] - C[..., 2, 0]) / s0,
-             (C[..., 1, 0] - C[..., 0, 1]) / s0], axis=-1)
+            [
+                0.25 * s0,
+                (C[..., 2, 1] - C[..., 1, 2]) / s0,
+                (C[..., 0, 2] - C[..., 2, 0]) / s0,
+                (C[..., 1, 0] - C[..., 0, 1]) / s0,
+            ],
+            axis=-1,
+        )
         s1 = np.sqrt(np.maximum(1.0 + C[..., 0, 0] - C[..., 1, 1] - C[..., 2, 2], 0.0)) * 2.0
         q1 = np.stack(
-            [(C[..., 2, 1] - C[..., 1, 2]) / s1, 0.25 * s1, (C[..., 0, 1] + C[..., 1, 0]) / s1,
-             (C[..., 0, 2] + C[..., 2, 0]) / s1], axis=-1)
+            [
+                (C[..., 2, 1] - C[..., 1, 2]) / s1,
+                0.25 * s1,
+                (C[..., 0, 1] + C[..., 1, 0]) / s1,
+                (C[..., 0, 2] + C[..., 2, 0]) / s1,
+            ],
+            axis=-1,
+        )
         s2 = np.sqrt(np.maximum(1.0 + C[..., 1, 1] - C[..., 0, 0] - C[..., 2, 2], 0.0)) * 2.0
         q2 = np.stack(
-            [(C[..., 0, 2] - C[..., 2, 0]) / s2, (C[..., 0, 1] + C[..., 1, 0]) / s2, 0.25 * s2,
-             (C[..., 1, 2] + C[..., 2, 1]) / s2], axis=-1)
+            [
+                (C[..., 0, 2] - C[..., 2, 0]) / s2,
+                (C[..., 0, 1] + C[..., 1, 0]) / s2,
+                0.25 * s2,
+                (C[..., 1, 2] + C[..., 2, 1]) / s2,
+            ],
+            axis=-1,
+        )
         s3 = np.sqrt(np.maximum(1.0 + C[..., 2, 2] - C[..., 0, 0] - C[..., 1, 1], 0.0)) * 2.0
         q3 = np.stack(
-            [(C[..., 1, 0] - C[..., 0, 1]) / s3, (C[..., 0, 2] + C[..., 2, 0]) / s3,
-             (C[..., 1, 2] + C[..., 2, 1]) / s3, 0.25 * s3], axis=-1)
+            [
+                (C[..., 1, 0] - C[..., 0, 1]) / s3,
+                (C[..., 0, 2] + C[..., 2, 0]) / s3,
+                (C[..., 1, 2] + C[..., 2, 1]) / s3,
+                0.25 * s3,
+            ],
+            axis=-1,
+        )
     for i, qi in enumerate((q0, q1, q2, q3)):
         sel = k == i
         q[sel] = qi[sel]
@@ -424,3 +444,53 @@ def angle_between(C_a: np.ndarray, C_b: np.ndarray) -> np.ndarray:
     """
     D = np.swapaxes(np.asarray(C_a, dtype=float), -1, -2) @ np.asarray(C_b, dtype=float)
     return np.linalg.norm(log(D), axis=-1)
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """Spherical linear interpolation of unit quaternions (shortest arc).
+
+    Parameters
+    ----------
+    q0, q1 : array_like, shape (..., 4)
+    alpha : array_like, shape (...)
+        Interpolation parameter, 0 → ``q0``, 1 → ``q1``.
+
+    Returns
+    -------
+    ndarray, shape (..., 4)
+    """
+    q0 = quat_normalize(q0)
+    q1 = quat_normalize(q1)
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    # q = q0 ⊗ exp(alpha · log(q0* ⊗ q1)), done through the rotation vector.
+    d = quat_multiply(quat_conjugate(q0), q1)
+    phi = log(quat_to_dcm(d))
+    a = np.asarray(alpha, dtype=float)[..., None]
+    return quat_multiply(q0, dcm_to_quat(exp(a * phi)))
+
+
+def interpolate_quaternions(t_src: np.ndarray, q_src: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Attitude at times ``t`` by slerp between the bracketing samples of a time series.
+
+    Times outside ``[t_src[0], t_src[-1]]`` take the end values (no extrapolation).
+
+    Parameters
+    ----------
+    t_src : array_like, shape (N,), strictly increasing
+    q_src : array_like, shape (N, 4)
+    t : array_like, shape (M,)
+
+    Returns
+    -------
+    ndarray, shape (M, 4)
+    """
+    t_src = np.asarray(t_src, dtype=float)
+    t = np.asarray(t, dtype=float)
+    q_src = np.asarray(q_src, dtype=float)
+    if t_src.size == 1:
+        return np.broadcast_to(quat_normalize(q_src[0]), t.shape + (4,)).copy()
+    i1 = np.clip(np.searchsorted(t_src, t, side="right"), 1, t_src.size - 1)
+    i0 = i1 - 1
+    alpha = np.clip((t - t_src[i0]) / (t_src[i1] - t_src[i0]), 0.0, 1.0)
+    return slerp(q_src[i0], q_src[i1], alpha)

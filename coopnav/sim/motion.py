@@ -81,6 +81,19 @@ class _RelativePosition:
         return _RelativePosition(self.base, self.r, self.az, self.el, self.mode, self.order + k)
 
 
+class _Offset:
+    """A scalar process plus a constant (spline-like)."""
+
+    def __init__(self, f, offset: float):
+        self.f, self.offset = f, offset
+
+    def __call__(self, t):
+        return np.asarray(self.f(t), float) + self.offset
+
+    def derivative(self, k: int = 1):
+        return self.f.derivative(k)
+
+
 def _turns(sec: Section, duration: float, rng: np.random.Generator) -> TurnSchedule | None:
     if not sec.raw():
         return None
@@ -117,12 +130,33 @@ def _jitter(sec: Section, duration: float, rng: np.random.Generator):
     return smooth_random(rng, 0.0, duration, knot, sig, 0.0, dim=3)
 
 
-_FREE_KEYS = {"type", "center_n", "drift_v_n", "wander_sigma_m", "wander_knot_s", "jitter_sigma_m", "jitter_knot_s", "yaw"}
-_REL_KEYS = {"type", "to", "range", "horizontal_range", "azimuth", "elevation", "down", "jitter_sigma_m", "jitter_knot_s", "yaw"}
+_FREE_KEYS = {
+    "type",
+    "center_n",
+    "drift_v_n",
+    "wander_sigma_m",
+    "wander_knot_s",
+    "jitter_sigma_m",
+    "jitter_knot_s",
+    "yaw",
+}
+_REL_KEYS = {
+    "type",
+    "to",
+    "range",
+    "horizontal_range",
+    "azimuth",
+    "elevation",
+    "down",
+    "jitter_sigma_m",
+    "jitter_knot_s",
+    "yaw",
+}
 
 
-def _process(sec: Section, key: str, duration: float, rng: np.random.Generator, unit: float = 1.0,
-             default: dict | None = None):
+def _process(
+    sec: Section, key: str, duration: float, rng: np.random.Generator, unit: float = 1.0, default: dict | None = None
+):
     """A smooth random scalar process from ``{mean, sigma, knot_s[, min, max]}`` (unit-scaled)."""
     s = sec.section(key) if default is None else sec.section(key, default)
     suffix = "_deg" if unit == _D2R else "_m"
@@ -135,14 +169,21 @@ def _process(sec: Section, key: str, duration: float, rng: np.random.Generator, 
     if sigma == 0.0:
         return constant_spline(0.0, duration, mean * unit)
     return smooth_random(
-        rng, 0.0, duration, knot, sigma * unit, mean * unit,
-        lower=None if lo is None else lo * unit, upper=None if hi is None else hi * unit,
+        rng,
+        0.0,
+        duration,
+        knot,
+        sigma * unit,
+        mean * unit,
+        lower=None if lo is None else lo * unit,
+        upper=None if hi is None else hi * unit,
         exact=s.bool("exact", False),
     )
 
 
-def build_trajectories(vehicles: list[Section], duration: float, g_n: np.ndarray,
-                       rng: np.random.Generator) -> dict[str, VehicleMotion]:
+def build_trajectories(
+    vehicles: list[Section], duration: float, g_n: np.ndarray, rng: np.random.Generator
+) -> dict[str, VehicleMotion]:
     """Trajectories of all vehicles of a scenario.
 
     Parameters
@@ -163,6 +204,7 @@ def build_trajectories(vehicles: list[Section], duration: float, g_n: np.ndarray
     names = [v.str("name") for v in vehicles]
     by_name = dict(zip(names, vehicles))
     positions: dict[str, object] = {}
+    azimuths: dict[str, tuple[str, object]] = {}
     pending = list(names)
     # Resolve "relative" vehicles after their base (a chain of any depth, no cycles).
     for _ in range(len(names) + 1):
@@ -193,7 +235,16 @@ def build_trajectories(vehicles: list[Section], duration: float, g_n: np.ndarray
                     raise m.error("to", "a vehicle cannot be relative to itself")
                 if base not in positions:
                     continue
-                az = _process(m, "azimuth", duration, rng, _D2R)
+                az_sec = m.section("azimuth")
+                if "follow" in az_sec:
+                    az_sec.check_keys({"follow", "offset_deg"})
+                    other = az_sec.str("follow")
+                    if other not in azimuths or azimuths[other][0] != base:
+                        raise az_sec.error("follow", f"{other!r} is not a vehicle defined earlier relative to {base!r}")
+                    az = _Offset(azimuths[other][1], az_sec.float("offset_deg", 0.0) * _D2R)
+                else:
+                    az = _process(m, "azimuth", duration, rng, _D2R)
+                azimuths[name] = (base, az)
                 if "horizontal_range" in m:
                     rr = _process(m, "horizontal_range", duration, rng)
                     down = _process(m, "down", duration, rng)
@@ -214,24 +265,47 @@ def build_trajectories(vehicles: list[Section], duration: float, g_n: np.ndarray
     for name in names:
         m = by_name[name].section("motion")
         y = m.section("yaw", {})
-        y.check_keys({"mode", "target", "offset_deg", "wander_sigma_deg", "wander_knot_s", "turns", "mean_deg", "sigma_deg", "knot_s"})
+        y.check_keys(
+            {
+                "mode",
+                "target",
+                "offset_deg",
+                "wander_sigma_deg",
+                "wander_knot_s",
+                "turns",
+                "mean_deg",
+                "sigma_deg",
+                "knot_s",
+            }
+        )
         mode = y.str("mode", "random", choices=("track", "random", "course"))
         wander_sig = y.float("wander_sigma_deg", 2.0, min=0.0) * _D2R
         wander_knot = y.float("wander_knot_s", 1.5, positive=True)
-        wander = (smooth_random(rng, 0.0, duration, wander_knot, wander_sig) if wander_sig > 0
-                  else constant_spline(0.0, duration, 0.0))
+        wander = (
+            smooth_random(rng, 0.0, duration, wander_knot, wander_sig)
+            if wander_sig > 0
+            else constant_spline(0.0, duration, 0.0)
+        )
         turns = _turns(y.section("turns", {}), duration, rng)
         offset = y.float("offset_deg", 0.0) * _D2R
         pos = positions[name]
         if mode == "track":
-            tgt = y.str("target")
-            if tgt not in positions or tgt == name:
-                raise y.error("target", f"no other vehicle named {tgt!r}")
-            tpos = positions[tgt]
+            tgts = y.get("target")
+            tgts = [tgts] if isinstance(tgts, str) else list(tgts)
+            for tgt in tgts:
+                if tgt not in positions or tgt == name:
+                    raise y.error("target", f"no other vehicle named {tgt!r}")
+            tposs = [positions[tgt] for tgt in tgts]
 
-            def base_yaw(t, pos=pos, tpos=tpos):
-                d = np.asarray(tpos(t), float) - np.asarray(pos(t), float)
-                return np.arctan2(d[..., 1], d[..., 0])
+            def base_yaw(t, pos=pos, tposs=tposs):
+                # Several targets: look at the circular mean of their bearings.
+                p = np.asarray(pos(t), float)
+                c = s = 0.0
+                for tp in tposs:
+                    d = np.asarray(tp(t), float) - p
+                    b = np.arctan2(d[..., 1], d[..., 0])
+                    c, s = c + np.cos(b), s + np.sin(b)
+                return np.arctan2(s, c)
         elif mode == "course":
             vel = pos.derivative(1)
 
@@ -239,8 +313,14 @@ def build_trajectories(vehicles: list[Section], duration: float, g_n: np.ndarray
                 v = np.asarray(vel(t), float)
                 return np.arctan2(v[..., 1], v[..., 0])
         else:
-            ry = smooth_random(rng, 0.0, duration, y.float("knot_s", 60.0, positive=True),
-                               y.float("sigma_deg", 30.0, min=0.0) * _D2R, y.float("mean_deg", 0.0) * _D2R)
+            ry = smooth_random(
+                rng,
+                0.0,
+                duration,
+                y.float("knot_s", 60.0, positive=True),
+                y.float("sigma_deg", 30.0, min=0.0) * _D2R,
+                y.float("mean_deg", 0.0) * _D2R,
+            )
 
             def base_yaw(t, ry=ry):
                 return np.asarray(ry(t), float)

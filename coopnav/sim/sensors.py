@@ -36,8 +36,15 @@ __all__ = [
 ]
 
 
-def gauss_markov(rng: np.random.Generator, n: int, dt: float, sigma: float | np.ndarray,
-                 tau: float, dim: int = 1, x0: np.ndarray | None = None) -> np.ndarray:
+def gauss_markov(
+    rng: np.random.Generator,
+    n: int,
+    dt: float,
+    sigma: float | np.ndarray,
+    tau: float,
+    dim: int = 1,
+    x0: np.ndarray | None = None,
+) -> np.ndarray:
     """First-order Gauss–Markov process sampled every ``dt`` (exact discretisation).
 
     Parameters
@@ -100,8 +107,12 @@ class ImuParams:
         if not 10.0 <= self.rate_hz <= 1000.0:
             raise ValueError(f"imu.rate_hz: {self.rate_hz} outside [10, 1000] Hz")
         for name in (
-            "gyroscope_noise_density", "gyroscope_random_walk", "accelerometer_noise_density",
-            "accelerometer_random_walk", "gyroscope_turn_on_bias_sigma", "accelerometer_turn_on_bias_sigma",
+            "gyroscope_noise_density",
+            "gyroscope_random_walk",
+            "accelerometer_noise_density",
+            "accelerometer_random_walk",
+            "gyroscope_turn_on_bias_sigma",
+            "accelerometer_turn_on_bias_sigma",
         ):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
@@ -119,8 +130,9 @@ class ImuOutput:
     b_a: np.ndarray
 
 
-def simulate_imu(params: ImuParams, t: np.ndarray, w_ib_b: np.ndarray, f_b: np.ndarray,
-                 rng: np.random.Generator) -> ImuOutput:
+def simulate_imu(
+    params: ImuParams, t: np.ndarray, w_ib_b: np.ndarray, f_b: np.ndarray, rng: np.random.Generator
+) -> ImuOutput:
     """Add white noise, bias random walk and turn-on bias to ideal IMU outputs.
 
     Parameters

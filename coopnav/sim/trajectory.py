@@ -313,9 +313,7 @@ class SumSpline:
         return SumSpline(*(p.derivative(k) for p in self.parts))
 
 
-def ideal_imu(
-    sample: TrajectorySample, g_n: np.ndarray, w_ie_n: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def ideal_imu(sample: TrajectorySample, g_n: np.ndarray, w_ie_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Error-free gyro and accelerometer outputs for a trajectory sample.
 
     The NED frame is earth-fixed, so the inertial rate adds the earth rate and the specific force

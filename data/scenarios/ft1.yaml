@@ -6,7 +6,7 @@ description: "Paper flight test 1: chief + one deputy, range 84 +/- 17 m, six 36
 seed: 1001
 duration_s: 398.5
 origin: {lat_deg: 40.8520, lon_deg: 14.2681, h_m: 120.0}
-gps_start: {week: 2243, tow_s: 388800.0}
+gps_start: {week: 2300, tow_s: 388800.0}
 
 vehicles:
   - name: chief
@@ -32,7 +32,7 @@ vehicles:
       center_n: [0.0, 0.0, -35.0]
       wander_sigma_m: [25.0, 25.0, 3.0]
       wander_knot_s: 30.0
-      jitter_sigma_m: [0.06, 0.06, 0.04]
+      jitter_sigma_m: [0.063, 0.063, 0.04]
       jitter_knot_s: 1.0
       yaw:
         mode: track

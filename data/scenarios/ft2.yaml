@@ -7,7 +7,7 @@ description: "Paper flight test 2: chief + one deputy, range 106 +/- 20 m, seven
 seed: 2002
 duration_s: 361.5
 origin: {lat_deg: 40.8520, lon_deg: 14.2681, h_m: 120.0}
-gps_start: {week: 2243, tow_s: 388800.0}
+gps_start: {week: 2300, tow_s: 388800.0}
 
 vehicles:
   - name: chief

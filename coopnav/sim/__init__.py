@@ -1,0 +1,1 @@
+"""Flight simulator: trajectories, sensors, GNSS, camera renderer."""

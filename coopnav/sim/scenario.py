@@ -1,0 +1,314 @@
+"""Scenario files: what a flight is made of (vehicles, motion, sensors, GNSS, link, scene).
+
+A scenario is YAML data under ``data/scenarios/`` (the presets ``ft1``, ``ft2``, ``ft3``,
+``ft1-2dep``, ``canyon``) or any file a user writes; ``docs/scenarios.md`` documents every key.
+This module parses it into frozen dataclasses, validating every value: a bad one raises
+:class:`coopnav.config.ConfigError` (a ``ValueError``) naming the file, the line and the key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from vision.camera import PinholeCamera
+
+from ..config import ConfigError, Section, load_yaml_section
+from ..geodesy import Origin
+from ..paths import data_path
+from .sensors import AhrsParams, BaroParams, CameraTiming, ImuParams, LinkParams, MagParams
+
+__all__ = [
+    "ROLES",
+    "SENSORS",
+    "CameraSpec",
+    "VehicleSpec",
+    "Scenario",
+    "list_presets",
+    "resolve_scenario",
+    "load_scenario",
+]
+
+ROLES = ("chief", "deputy", "son", "father", "tracker", "target")
+SENSORS = ("imu0", "mag0", "baro0", "ahrs0", "gnss0", "cam0")
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A vehicle's camera: intrinsics, timing and mount."""
+
+    camera: PinholeCamera
+    timing: CameraTiming
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """One vehicle of a scenario (its ``motion`` stays a Section for :mod:`.motion`)."""
+
+    name: str
+    role: str
+    sensors: tuple[str, ...]
+    targets: tuple[str, ...]
+    r_ba_b: np.ndarray  #: GNSS antenna lever arm from the body origin, body axes, m
+    imu: ImuParams
+    mag: MagParams | None
+    baro: BaroParams | None
+    ahrs: AhrsParams | None
+    camera: CameraSpec | None
+    gnss: Section  #: receiver-specific GNSS options (parsed by the GNSS simulator)
+    motion: Section
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A parsed scenario."""
+
+    name: str
+    description: str
+    source: str
+    seed: int
+    duration_s: float
+    origin: Origin
+    gps_week: int
+    gps_tow_s: float
+    vehicles: tuple[VehicleSpec, ...]
+    vehicle_sections: tuple[Section, ...]
+    gnss: Section
+    link: LinkParams
+    link_overrides: dict
+    relative: tuple[tuple[str, str], ...]
+    camera_scene: Section
+    canyon: Section
+
+    def vehicle(self, name: str) -> VehicleSpec:
+        """The vehicle called ``name``."""
+        for v in self.vehicles:
+            if v.name == name:
+                return v
+        raise KeyError(name)
+
+
+def list_presets() -> list[str]:
+    """Names of the scenario presets shipped in ``data/scenarios``."""
+    return sorted(p.stem for p in data_path("scenarios").glob("*.yaml"))
+
+
+def resolve_scenario(name_or_path: str | Path) -> Path:
+    """Path of a preset name (``ft1``) or of a scenario file.
+
+    Raises
+    ------
+    ValueError
+        If neither a preset nor an existing file.
+    """
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") and p.is_file():
+        return p
+    preset = data_path("scenarios", f"{name_or_path}.yaml")
+    if preset.is_file():
+        return preset
+    raise ValueError(f"scenario {name_or_path!r}: neither a preset ({', '.join(list_presets())}) nor a YAML file")
+
+
+def _dataclass_from(cls, sec: Section, **extra):
+    """Build a parameter dataclass from a section: every key must be a field of ``cls``."""
+    names = {f.name for f in fields(cls)}
+    sec.check_keys(names - set(extra))
+    kwargs = dict(extra)
+    for k in sec:
+        default = getattr(cls, k)
+        if isinstance(default, tuple):
+            kwargs[k] = tuple(sec.floats(k, len(default)))
+        else:
+            kwargs[k] = sec.float(k)
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        # The dataclass names the parameter; add the file and line.
+        key = str(exc).split(":")[0].split(".")[-1]
+        raise sec.error(key if key in names else next(iter(sec.keys()), ""), str(exc)) from None
+
+
+def _camera(sec: Section, override_rate: float | None) -> CameraSpec:
+    sec.check_keys(
+        {
+            "rate_hz",
+            "mount_rpy_deg",
+            "misalignment_sigma_deg",
+            "time_offset_s",
+            "jitter_s",
+            "start_s",
+            "intrinsics",
+            "distortion",
+            "resolution",
+        }
+    )
+    fu, fv, cu, cv = sec.floats("intrinsics", 4)
+    w, h = sec.floats("resolution", 2, [752, 480])
+    dist = tuple(sec.floats("distortion", 4, [0.0, 0.0, 0.0, 0.0]))
+    try:
+        camera = PinholeCamera(int(w), int(h), fu, fv, cu, cv, dist)
+    except ValueError as exc:
+        raise sec.error("intrinsics", str(exc)) from None
+    timing_sec = Section(
+        {k: v for k, v in sec.raw().items() if k not in ("intrinsics", "distortion", "resolution")},
+        sec.path,
+        sec.source,
+        sec.line,
+        sec._marks,
+    )
+    extra = {"rate_hz": override_rate} if override_rate is not None else {}
+    if override_rate is not None and "rate_hz" in timing_sec:
+        timing_sec = Section(
+            {k: v for k, v in timing_sec.raw().items() if k != "rate_hz"}, sec.path, sec.source, sec.line, sec._marks
+        )
+    timing = _dataclass_from(CameraTiming, timing_sec, **extra)
+    return CameraSpec(camera, timing)
+
+
+_VEHICLE_KEYS = {
+    "name",
+    "role",
+    "sensors",
+    "targets",
+    "gnss_antenna_b",
+    "imu",
+    "mag",
+    "baro",
+    "ahrs",
+    "camera",
+    "gnss",
+    "motion",
+}
+_TOP_KEYS = {
+    "name",
+    "description",
+    "seed",
+    "duration_s",
+    "origin",
+    "gps_start",
+    "vehicles",
+    "gnss",
+    "link",
+    "relative",
+    "camera_scene",
+    "canyon",
+}
+
+
+def load_scenario(
+    name_or_path: str | Path,
+    *,
+    duration_s: float | None = None,
+    camera_rate_hz: float | None = None,
+    overrides: dict | None = None,
+) -> Scenario:
+    """Parse and validate a scenario.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        Preset name or YAML file.
+    duration_s, camera_rate_hz : float, optional
+        Overrides from the command line.
+    overrides : dict, optional
+        ``{"link": {...}}`` overrides merged into the link section (used by campaigns and
+        the data-link robustness study).
+    """
+    path = resolve_scenario(name_or_path)
+    root = load_yaml_section(path)
+    root.check_keys(_TOP_KEYS)
+    name = root.str("name")
+    dur = root.float("duration_s", positive=True, max=7200.0)
+    if duration_s is not None:
+        if not (np.isfinite(duration_s) and 10.0 <= duration_s <= 7200.0):
+            raise ConfigError(f"--duration: {duration_s} s outside [10, 7200]")
+        dur = float(duration_s)
+    if camera_rate_hz is not None and not (np.isfinite(camera_rate_hz) and 0.1 <= camera_rate_hz <= 60):
+        raise ConfigError(f"--camera-rate: {camera_rate_hz} Hz outside [0.1, 60]")
+    o = root.section("origin")
+    o.check_keys({"lat_deg", "lon_deg", "h_m"})
+    try:
+        origin = Origin(o.float("lat_deg"), o.float("lon_deg"), o.float("h_m"))
+    except ValueError as exc:
+        raise o.error("lat_deg", str(exc)) from None
+    g = root.section("gps_start")
+    g.check_keys({"week", "tow_s"})
+    vsecs = root.sections("vehicles")
+    if not vsecs:
+        raise root.error("vehicles", "at least one vehicle is required")
+    vehicles = []
+    names = set()
+    for vs in vsecs:
+        vs.check_keys(_VEHICLE_KEYS)
+        vname = vs.str("name")
+        if vname in names:
+            raise vs.error("name", f"duplicate vehicle name {vname!r}")
+        if "__" in vname or "/" in vname or not vname:
+            raise vs.error("name", f"{vname!r}: vehicle names may not contain '__' or '/'")
+        names.add(vname)
+        sensors = tuple(vs.get("sensors"))
+        for s in sensors:
+            if s not in SENSORS:
+                raise vs.error("sensors", f"unknown sensor {s!r} (known: {', '.join(SENSORS)})")
+        if "imu0" not in sensors:
+            raise vs.error("sensors", "every vehicle needs imu0")
+        cam = _camera(vs.section("camera"), camera_rate_hz) if "cam0" in sensors else None
+        vehicles.append(
+            VehicleSpec(
+                name=vname,
+                role=vs.str("role", choices=ROLES),
+                sensors=sensors,
+                targets=tuple(vs.get("targets", [])),
+                r_ba_b=np.array(vs.floats("gnss_antenna_b", 3, [0.0, 0.0, 0.0])),
+                imu=_dataclass_from(ImuParams, vs.section("imu", {})),
+                mag=_dataclass_from(MagParams, vs.section("mag", {})) if "mag0" in sensors else None,
+                baro=_dataclass_from(BaroParams, vs.section("baro", {})) if "baro0" in sensors else None,
+                ahrs=_dataclass_from(AhrsParams, vs.section("ahrs", {})) if "ahrs0" in sensors else None,
+                camera=cam,
+                gnss=vs.section("gnss", {}),
+                motion=vs.section("motion"),
+            )
+        )
+    for v, vs in zip(vehicles, vsecs):
+        for t in v.targets:
+            if t not in names or t == v.name:
+                raise vs.error("targets", f"no other vehicle named {t!r}")
+        if v.targets and v.camera is None:
+            raise vs.error("targets", "a vehicle with targets needs a cam0 sensor")
+    link_sec = root.section("link", {})
+    raw_link = dict(link_sec.raw())
+    link_over = dict((overrides or {}).get("link", {}))
+    raw_link.update(link_over)
+    link = _dataclass_from(
+        LinkParams, Section(raw_link, link_sec.path, link_sec.source, link_sec.line, link_sec._marks)
+    )
+    # Relative-positioning pairs: explicit, or every tracker → target pair with GNSS on both.
+    if "relative" in root:
+        rel = []
+        for i, pair in enumerate(root.get("relative")):
+            if not (isinstance(pair, list) and len(pair) == 2 and all(p in names for p in pair)):
+                raise root.error("relative", f"entry {i}: expected [base, rover] vehicle names, got {pair!r}")
+            rel.append((pair[0], pair[1]))
+    else:
+        rel = [(v.name, t) for v in vehicles for t in v.targets if v.role in ("chief", "tracker")]
+    return Scenario(
+        name=name,
+        description=root.str("description", ""),
+        source=str(path),
+        seed=root.int("seed", 0, min=0),
+        duration_s=dur,
+        origin=origin,
+        gps_week=g.int("week", min=0, max=10000),
+        gps_tow_s=g.float("tow_s", min=0.0, max=604800.0),
+        vehicles=tuple(vehicles),
+        vehicle_sections=tuple(vsecs),
+        gnss=root.section("gnss", {}),
+        link=link,
+        link_overrides=link_over,
+        relative=tuple(rel),
+        camera_scene=root.section("camera_scene", {}),
+        canyon=root.section("canyon", {}),
+    )

@@ -1,0 +1,463 @@
+"""Template matching by normalised cross-correlation, with sub-pixel peaks and a covariance.
+
+The paper's eqs. (3) and (5) are OpenCV's ``TM_CCOEFF_NORMED`` score (zero-mean NCC of the
+template against each image patch); :func:`match_template` evaluates it with
+``cv2.matchTemplate`` over a *search region* and returns the maximum γmax, its integer and
+sub-pixel position and a 2×2 pixel covariance.
+
+Conventions
+-----------
+* Pixels: ``u`` right, ``v`` down, origin at the centre of the top-left pixel.
+* A template's reference point is its geometric centre ``((w-1)/2, (h-1)/2)``; positions in
+  and out of this module are positions of that centre in the image. (Database templates and
+  templates cut by :mod:`vision.template` are centred on the target.)
+* A search region bounds the *template-centre positions* searched, not the pixels read: the
+  50×50 tracking window of the paper means "the target centre lies within ±25 px of the
+  prediction" (its Section 5.4), so the pixels read extend half a template beyond it. The
+  score is also computed one position beyond the region on each side (where the image allows)
+  so that a peak on the region's edge can still be refined to sub-pixel.
+
+Sub-pixel peak and covariance (beyond the paper)
+------------------------------------------------
+Around the integer maximum the score surface is approximated from its 3×3 neighbourhood by a
+quadratic (``subpixel='quadratic'``: central-difference gradient ``g`` and Hessian ``H``,
+Newton step ``-H⁻¹g``) or by a quadratic in ``log γ`` (``'gaussian'``). For an image
+``I = a·T(x-δ) + n`` with white noise, the least-squares (Cramér–Rao) translation covariance is
+``σ² (a² Σ∇T∇Tᵀ)⁻¹``, and both factors can be read off the score surface: its Hessian at the
+peak is ``-Σ∇T∇Tᵀ/‖T̃‖²`` and its height gives the noise-to-signal ratio
+``σ²/(a²‖T̃‖²) = (1-γmax²)/(γmax² N)`` (N template pixels). Hence
+
+    cov_uv = k · (1-γmax²)/(γmax² N) · (-H)⁻¹ + floor² · I
+
+with ``k`` calibrated once on synthetic frames with known white noise (see
+``tests/vision/test_matching.py``, which checks that the normalised squared error averages 2)
+and ``floor`` (default 0.05 px) covering the residual bias of the sub-pixel interpolation and
+of background gradients (measured 0.01–0.04 px). ``γmax`` in the ratio is the height of the
+fitted surface at the sub-pixel peak, not the integer sample, whose loss is only sampling.
+
+Measured sub-pixel accuracy on noise-free synthetic targets (5×3.5 to 15×10 px, random
+sub-pixel positions): 0.01–0.03 px RMS with ``'gaussian'``, 0.01–0.05 px with
+``'quadratic'``, 0.29 px (uniform ±0.5) with ``'none'``. Because
+``1-γmax²`` also grows when the template no longer fits the target (appearance change), the
+covariance grows with mismatch, which is the honest direction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "MatchResult",
+    "SUBPIXEL_METHODS",
+    "TM_COV_SCALE",
+    "match_candidates",
+    "match_template",
+    "ncc_covariance",
+    "subpixel_peak",
+    "template_center",
+]
+
+SUBPIXEL_METHODS = ("quadratic", "gaussian", "none")
+
+#: Calibrated scale ``k`` of the NCC covariance (module docstring). With k = 1 the mean
+#: normalised squared error was 1.35–1.86 (instead of 2) over 5–25 px cross/ellipse targets
+#: and white noise σ = 4–16 grey levels with the Gaussian sub-pixel fit: the 3-point secant
+#: underestimates the peak curvature a little. k = 0.8 centres it (test_matching.py).
+TM_COV_SCALE = 0.8
+
+_NAN2 = (float("nan"), float("nan"))
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """Outcome of one template search.
+
+    Attributes
+    ----------
+    ok : bool
+        A finite maximum was found (says nothing about the threshold: the caller checks it).
+    score : float
+        γmax, the maximum NCC score in the search region (NaN if not ``ok``).
+    uv : tuple of float
+        Sub-pixel position of the template centre at the maximum, px (image coordinates).
+    uv_int : tuple of float
+        Position of the integer maximum (template centre; half-integer for even template sizes).
+    cov_uv : ndarray, shape (2, 2)
+        Covariance of ``uv``, px² (NaN if not ``ok``).
+    hessian : ndarray, shape (2, 2)
+        Hessian of the score surface at the peak, px⁻² (``[[d²/du², d²/dudv], ...]``).
+    at_image_border : bool
+        The maximum is at a position where the template touches the image edge: the target may
+        be cut by the frame, so the caller should not trust it.
+    n_positions : int
+        Number of template positions evaluated in the search region.
+    reason : str or None
+        Why there is no maximum: ``'template_too_large'``, ``'flat_template'``,
+        ``'region_outside_image'`` (the region does not intersect the image),
+        ``'region_at_border'`` (it does, but the template cannot be placed there without
+        leaving the image), ``'masked'`` (every position overlaps masked pixels),
+        ``'no_finite_score'``.
+    """
+
+    ok: bool
+    score: float
+    uv: tuple[float, float]
+    uv_int: tuple[float, float]
+    cov_uv: np.ndarray
+    hessian: np.ndarray
+    at_image_border: bool
+    n_positions: int
+    reason: str | None = None
+
+
+def _fail(reason: str, n: int = 0) -> MatchResult:
+    nan22 = np.full((2, 2), np.nan)
+    return MatchResult(False, float("nan"), _NAN2, _NAN2, nan22, nan22, False, n, reason)
+
+
+def template_center(template_shape: tuple[int, int]) -> tuple[float, float]:
+    """Reference point ``(cu, cv)`` of a template of shape ``(h, w)``: its geometric centre."""
+    h, w = template_shape[:2]
+    return (w - 1) / 2.0, (h - 1) / 2.0
+
+
+def _second_diff(zm: float, z0: float, zp: float) -> tuple[float, float]:
+    """1-D central gradient and curvature of three samples at -1, 0, +1."""
+    return 0.5 * (zp - zm), zp - 2.0 * z0 + zm
+
+
+def subpixel_peak(
+    z: np.ndarray, method: str = "quadratic"
+) -> tuple[float, float, np.ndarray, np.ndarray, float]:
+    """Sub-pixel offset of a peak from a 3×3 neighbourhood of scores.
+
+    Parameters
+    ----------
+    z : ndarray, shape (3, 3)
+        Scores around the integer maximum (``z[1, 1]``), rows = v, columns = u. Missing
+        neighbours (outside the score map or masked) are NaN.
+    method : {'quadratic', 'gaussian', 'none'}
+
+    Returns
+    -------
+    du, dv : float
+        Offset of the peak from the centre sample, px; each within [-0.5, 0.5].
+    hessian : ndarray, shape (2, 2)
+        Hessian of the *score* surface at the peak, px⁻² (NaN entries where undetermined).
+    extra_var : ndarray, shape (2,)
+        Extra variance, px², for axes that could not be refined (0.25 px² when the true peak
+        lies beyond an edge of the neighbourhood, 1/12 px² when a neighbour is missing).
+    z_peak : float
+        Height of the fitted score surface at the sub-pixel peak (``z[1, 1]`` plus the
+        quadratic gain ``g·δ + ½ δᵀHδ``), at most 1. It removes the loss of correlation that
+        is due only to the integer sampling of the score map.
+    """
+    if method not in SUBPIXEL_METHODS:
+        raise ValueError(f"subpixel method: {method!r} not in {SUBPIXEL_METHODS}")
+    z = np.asarray(z, dtype=float)
+    z0 = z[1, 1]
+    # Curvatures of the score itself, for the covariance, whatever the interpolation method.
+    gu, huu = _second_diff(z[1, 0], z0, z[1, 2])
+    gv, hvv = _second_diff(z[0, 1], z0, z[2, 1])
+    huv = 0.25 * (z[2, 2] - z[2, 0] - z[0, 2] + z[0, 0])
+    hess = np.array([[huu, huv], [huv, hvv]])
+    extra = np.zeros(2)
+    if method == "none":
+        for i, (zm, zp, h) in enumerate(((z[1, 0], z[1, 2], huu), (z[0, 1], z[2, 1], hvv))):
+            if not (np.isfinite(zm) and np.isfinite(zp) and h < 0):
+                extra[i] = 1.0 / 12.0
+        return 0.0, 0.0, hess, extra, float(z0)
+
+    if method == "gaussian" and np.all(z[np.isfinite(z)] > 0) and z0 > 0:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.log(z)
+    else:
+        w = z  # log undefined for non-positive scores: the quadratic is the fallback
+    w0 = w[1, 1]
+    lg_u, lh_uu = _second_diff(w[1, 0], w0, w[1, 2])
+    lg_v, lh_vv = _second_diff(w[0, 1], w0, w[2, 1])
+    lh_uv = 0.25 * (w[2, 2] - w[2, 0] - w[0, 2] + w[0, 0])
+
+    def axis(zm: float, zp: float, g: float, h: float) -> tuple[float, float]:
+        """Separable 3-point parabola on one axis; returns (offset, extra variance)."""
+        if not (np.isfinite(zm) and np.isfinite(zp)):
+            return 0.0, 1.0 / 12.0
+        if h < 0 and zm <= w0 and zp <= w0:
+            return float(np.clip(-g / h, -0.5, 0.5)), 0.0
+        # A neighbour is higher: the true maximum lies beyond the searched positions.
+        return (0.5 if zp > zm else -0.5), 0.25
+
+    du, eu = axis(w[1, 0], w[1, 2], lg_u, lh_uu)
+    dv, ev = axis(w[0, 1], w[2, 1], lg_v, lh_vv)
+    extra[:] = (eu, ev)
+    Hw = np.array([[lh_uu, lh_uv], [lh_uv, lh_vv]])
+    if eu == 0.0 and ev == 0.0 and np.all(np.isfinite(Hw)):
+        # Full 2-D Newton step when the surface is concave: it accounts for a tilted
+        # (elongated, rotated) peak that the separable fit mis-places.
+        det = Hw[0, 0] * Hw[1, 1] - Hw[0, 1] ** 2
+        if Hw[0, 0] < 0 and det > 0:
+            step = -np.linalg.solve(Hw, [lg_u, lg_v])
+            if np.all(np.abs(step) <= 0.75):
+                du, dv = float(np.clip(step[0], -0.5, 0.5)), float(np.clip(step[1], -0.5, 0.5))
+    d = np.array([du, dv])
+    gain = 0.0
+    if np.all(np.isfinite(hess)):
+        gain = float(np.array([gu, gv]) @ d + 0.5 * d @ hess @ d)
+    z_peak = float(min(z0 + max(gain, 0.0), 1.0)) if np.isfinite(gain) else float(z0)
+    return du, dv, hess, extra, z_peak
+
+
+def ncc_covariance(
+    score: float,
+    hessian: np.ndarray,
+    n_pixels: int,
+    extra_var: np.ndarray | None = None,
+    scale: float = TM_COV_SCALE,
+    floor_px: float = 0.05,
+) -> np.ndarray:
+    """Pixel covariance of an NCC peak (module docstring for the derivation).
+
+    Parameters
+    ----------
+    score : float
+        γmax.
+    hessian : ndarray, shape (2, 2)
+        Hessian of the score surface at the peak, px⁻².
+    n_pixels : int
+        Number of template pixels N.
+    extra_var : ndarray, shape (2,), optional
+        Extra per-axis variance, px² (from :func:`subpixel_peak`).
+    scale : float
+        Calibration factor k.
+    floor_px : float
+        Standard deviation added isotropically for interpolation bias, px.
+
+    Returns
+    -------
+    ndarray, shape (2, 2), px²
+    """
+    g = float(np.clip(score, 1e-3, 1.0 - 1e-6))
+    nsr = (1.0 - g * g) / (g * g * max(int(n_pixels), 1))
+    H = np.array(hessian, dtype=float)
+    # Use the curvature that the surface really has; where an axis is flat or undetermined
+    # (peak at an edge, masked neighbour) fall back to a 1 px² unit curvature.
+    A = -H
+    if not np.all(np.isfinite(A)):
+        A = np.where(np.isfinite(A), A, 0.0)
+    d = np.diag(A).copy()
+    bad = ~(d > 1e-9)
+    if np.any(bad):
+        A = np.diag(np.where(bad, 1e-9, d))  # drop the cross term when an axis is undetermined
+    det = A[0, 0] * A[1, 1] - A[0, 1] ** 2
+    if det <= 1e-18 * max(A[0, 0] * A[1, 1], 1e-300):
+        A = np.diag(np.diag(A))
+    cov = scale * nsr * np.linalg.inv(A)
+    # An undetermined axis gets a variance of a pixel-scale order, not 1e9.
+    for i in range(2):
+        if bad[i]:
+            cov[i, :] = 0.0
+            cov[:, i] = 0.0
+            cov[i, i] = 1.0
+    if extra_var is not None:
+        cov = cov + np.diag(np.asarray(extra_var, dtype=float))
+    cov = 0.5 * (cov + cov.T) + (floor_px**2) * np.eye(2)
+    return cov
+
+
+@dataclass(frozen=True)
+class _ScoreMap:
+    """NCC scores of one search, with the geometry to map them back to image pixels."""
+
+    R: np.ndarray  # scores incl. the 1-position ring, NaN where invalid
+    xa: int  # top-left position of R[0, 0] in image template-top-left coordinates
+    ya: int
+    r0: int  # the nominal region inside R
+    c0: int
+    nr: int
+    nc: int
+    x_max: int  # largest feasible top-left position in the image
+    y_max: int
+    cu: float  # template centre offset
+    cv: float
+    n_pix: int  # template pixels
+
+
+def _score_map(image, template, center_bounds, valid_mask, exclude):
+    """Compute the score map of a search, or return a failure reason."""
+    if image.ndim != 2 or template.ndim != 2:
+        raise ValueError("image and template must be 2-D grey arrays")
+    H, W = image.shape
+    th, tw = template.shape
+    if th > H or tw > W or th < 1 or tw < 1:
+        return "template_too_large"
+    tpl = template if template.dtype == np.float32 else template.astype(np.float32)
+    if float(tpl.std()) < 1e-6:
+        return "flat_template"
+    cu, cv_ = template_center(template.shape)
+
+    # Feasible top-left positions: the template must lie inside the image.
+    x_max_img, y_max_img = W - tw, H - th
+    if center_bounds is None:
+        x_lo, x_hi, y_lo, y_hi = 0, x_max_img, 0, y_max_img
+    else:
+        u_lo, u_hi, v_lo, v_hi = (float(b) for b in center_bounds)
+        if not all(np.isfinite((u_lo, u_hi, v_lo, v_hi))):
+            return "region_outside_image"
+        if (u_hi < -0.5 or v_hi < -0.5 or u_lo > W - 0.5 or v_lo > H - 0.5 or u_lo > u_hi
+                or v_lo > v_hi):
+            return "region_outside_image"
+        x_lo = max(int(np.ceil(u_lo - cu - 1e-9)), 0)
+        x_hi = min(int(np.floor(u_hi - cu + 1e-9)), x_max_img)
+        y_lo = max(int(np.ceil(v_lo - cv_ - 1e-9)), 0)
+        y_hi = min(int(np.floor(v_hi - cv_ + 1e-9)), y_max_img)
+        if x_lo > x_hi or y_lo > y_hi:
+            return "region_at_border"
+    # One extra position each side (for the sub-pixel fit), where the image allows.
+    xa, xb = max(x_lo - 1, 0), min(x_hi + 1, x_max_img)
+    ya, yb = max(y_lo - 1, 0), min(y_hi + 1, y_max_img)
+    crop = image[ya : yb + th, xa : xb + tw]
+    if crop.dtype != np.float32:
+        crop = crop.astype(np.float32)
+    R = cv2.matchTemplate(crop, tpl, cv2.TM_CCOEFF_NORMED)
+    # Flat image patches make the NCC 0/0; OpenCV may return large or non-finite values there.
+    R = np.where(np.isfinite(R) & (R <= 1.0 + 1e-4), R, np.float32(np.nan))
+    if valid_mask is not None:
+        vm = valid_mask[ya : yb + th, xa : xb + tw]
+        if not vm.all():
+            # A position is valid iff its whole footprint is valid: erosion anchored top-left.
+            ero = cv2.erode(vm.astype(np.uint8), np.ones((th, tw), np.uint8), anchor=(0, 0),
+                            borderType=cv2.BORDER_CONSTANT, borderValue=0)
+            R = np.where(ero[: R.shape[0], : R.shape[1]] > 0, R, np.float32(np.nan))
+    if exclude:
+        # Positions claimed by other targets in this frame (centre within their radius).
+        xs = xa + np.arange(R.shape[1]) + cu
+        ys = ya + np.arange(R.shape[0]) + cv_
+        for eu, ev, er in exclude:
+            near = ((xs[None, :] - eu) ** 2 + (ys[:, None] - ev) ** 2) <= er * er
+            if near.any():
+                R = np.where(near, np.float32(np.nan), R)
+    return _ScoreMap(R, xa, ya, y_lo - ya, x_lo - xa, y_hi - y_lo + 1, x_hi - x_lo + 1,
+                     x_max_img, y_max_img, cu, cv_, th * tw)
+
+
+def _peak_at(sm: _ScoreMap, ry: int, rx: int, subpixel: str, cov_scale: float,
+             cov_floor_px: float) -> MatchResult:
+    """Refine the score-map position (ry, rx) into a MatchResult."""
+    R = sm.R
+    z = np.full((3, 3), np.nan)
+    r_a, r_b = max(ry - 1, 0), min(ry + 2, R.shape[0])
+    c_a, c_b = max(rx - 1, 0), min(rx + 2, R.shape[1])
+    z[r_a - ry + 1 : r_b - ry + 1, c_a - rx + 1 : c_b - rx + 1] = R[r_a:r_b, c_a:c_b]
+    du, dv, hess, extra, z_peak = subpixel_peak(z, subpixel)
+    x_best, y_best = sm.xa + rx, sm.ya + ry
+    at_border = x_best in (0, sm.x_max) or y_best in (0, sm.y_max)
+    uv_int = (x_best + sm.cu, y_best + sm.cv)
+    uv = (uv_int[0] + du, uv_int[1] + dv)
+    # The noise-to-signal ratio is read at the interpolated peak height: the integer sample
+    # is lower by the sampling loss, which is not noise.
+    cov = ncc_covariance(z_peak, hess, sm.n_pix, extra, cov_scale, cov_floor_px)
+    return MatchResult(True, float(R[ry, rx]), uv, uv_int, cov, hess, bool(at_border),
+                       sm.nr * sm.nc, None)
+
+
+def match_template(
+    image: np.ndarray,
+    template: np.ndarray,
+    center_bounds: tuple[float, float, float, float] | None = None,
+    valid_mask: np.ndarray | None = None,
+    subpixel: str = "gaussian",
+    cov_scale: float = TM_COV_SCALE,
+    cov_floor_px: float = 0.05,
+    exclude: tuple[tuple[float, float, float], ...] = (),
+) -> MatchResult:
+    """Maximum of the zero-mean NCC (``cv2.TM_CCOEFF_NORMED``) over a search region.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        Grey image (uint8, uint16 or float). Only the pixels the region needs are read.
+    template : ndarray, shape (h, w)
+        Grey template; its centre ``((w-1)/2, (h-1)/2)`` is the reference point.
+    center_bounds : (u_lo, u_hi, v_lo, v_hi), optional
+        Inclusive bounds on the template-centre position, px. ``None``: the whole image.
+    valid_mask : ndarray of bool, shape (H, W), optional
+        ``False`` marks pixels that must not be matched (burned-in text, the UAV's own
+        structure): a position is searched only if the template footprint avoids them all.
+    subpixel : {'gaussian', 'quadratic', 'none'}
+    cov_scale, cov_floor_px : float
+        See :func:`ncc_covariance`.
+    exclude : sequence of (u, v, radius)
+        Template-centre positions within ``radius`` px of ``(u, v)`` are not searched (pixels
+        already claimed by another target in this frame).
+
+    Returns
+    -------
+    MatchResult
+    """
+    if subpixel not in SUBPIXEL_METHODS:
+        raise ValueError(f"subpixel: {subpixel!r} not in {SUBPIXEL_METHODS}")
+    sm = _score_map(image, template, center_bounds, valid_mask, exclude)
+    if isinstance(sm, str):
+        return _fail(sm)
+    core = sm.R[sm.r0 : sm.r0 + sm.nr, sm.c0 : sm.c0 + sm.nc]
+    if not np.isfinite(core).any():
+        return _fail("masked" if (valid_mask is not None or exclude) else "no_finite_score",
+                     int(core.size))
+    iy, ix = divmod(int(np.nanargmax(core)), core.shape[1])
+    return _peak_at(sm, iy + sm.r0, ix + sm.c0, subpixel, cov_scale, cov_floor_px)
+
+
+def match_candidates(
+    image: np.ndarray,
+    template: np.ndarray,
+    center_bounds: tuple[float, float, float, float] | None = None,
+    valid_mask: np.ndarray | None = None,
+    max_candidates: int = 5,
+    min_score: float = 0.0,
+    suppress_px: float | None = None,
+    subpixel: str = "gaussian",
+    cov_scale: float = TM_COV_SCALE,
+    cov_floor_px: float = 0.05,
+    exclude: tuple[tuple[float, float, float], ...] = (),
+) -> tuple[MatchResult, list[MatchResult]]:
+    """The best match and up to ``max_candidates`` distinct peaks above ``min_score``.
+
+    Peaks are taken in decreasing score; after each one the positions within ``suppress_px``
+    (default: the template's larger side) are suppressed, so each candidate is a different
+    object. Used to associate several similar targets in one detection stripe.
+
+    Returns
+    -------
+    best : MatchResult
+        As :func:`match_template` would return (also when below ``min_score``).
+    candidates : list of MatchResult
+        Sorted by decreasing score, all ``> min_score``.
+    """
+    if subpixel not in SUBPIXEL_METHODS:
+        raise ValueError(f"subpixel: {subpixel!r} not in {SUBPIXEL_METHODS}")
+    sm = _score_map(image, template, center_bounds, valid_mask, exclude)
+    if isinstance(sm, str):
+        return _fail(sm), []
+    core = sm.R[sm.r0 : sm.r0 + sm.nr, sm.c0 : sm.c0 + sm.nc].copy()
+    if not np.isfinite(core).any():
+        return _fail("masked" if (valid_mask is not None or exclude) else "no_finite_score",
+                     int(core.size)), []
+    rad = float(max(template.shape)) if suppress_px is None else float(suppress_px)
+    yy, xx = np.indices(core.shape)
+    out: list[MatchResult] = []
+    best = None
+    while len(out) < max_candidates:
+        if not np.isfinite(core).any():
+            break
+        iy, ix = divmod(int(np.nanargmax(core)), core.shape[1])
+        m = _peak_at(sm, iy + sm.r0, ix + sm.c0, subpixel, cov_scale, cov_floor_px)
+        if best is None:
+            best = m
+        if not m.score > min_score:
+            break
+        out.append(m)
+        core[(yy - iy) ** 2 + (xx - ix) ** 2 <= rad * rad] = np.nan
+    return best, out

@@ -1,0 +1,401 @@
+"""Morphological filtering (the paper's Section 4.2.2), both polarities, sub-pixel centroid.
+
+Steps (paper, with our choices in brackets):
+
+1. Bottom-hat ``closing(I) - I`` for a target darker than its surroundings, top-hat
+   ``I - opening(I)`` for a brighter one (``cv2.morphologyEx`` with ``MORPH_BLACKHAT`` /
+   ``MORPH_TOPHAT``), with a rectangular all-ones structuring element scaled to the target's
+   expected size in pixels from the range hint [``se_scale`` × that size, odd, at least 3×3:
+   the element must not fit inside the target for the closing to remove it].
+   Polarity ``'auto'`` takes it from the template (centre darker or brighter than its border)
+   and, when the template is ambiguous or absent, runs both and keeps the one with the stronger
+   normalised response.
+2. Binarisation at ``τ_bin = μ_BH + n_BH σ_BH`` (eq. 6). [``stats='robust'``: μ and σ are
+   the median and 1.4826·MAD of the filtered window, because the plain mean and standard
+   deviation include the target itself: a target covering a fraction p of the window inflates
+   σ to about ``C·sqrt(p)`` (C its contrast), and for n_BH = 6 any target covering more than
+   ~3 % of the analysed window sits below its own threshold: measured on synthetic frames, a
+   15×10 px target (53 m, the paper's nearest) is lost in 3 of 10 noise realisations and a
+   19×13 px one (42 m) always. ``stats='plain'`` is eq. (6) literally.]
+3. Distance transform and 8-connected labelling: foreground fragments closer than
+   ``merge_px`` (distance transform of the background) are merged into one candidate, then
+   ``cv2.connectedComponentsWithStats`` separates candidates; candidates smaller than the
+   minimum size (or larger than a maximum: a horizon edge, a building) are discarded.
+4. Exactly one candidate → its centroid [intensity-weighted by the filter response above the
+   background level, sub-pixel] is the target position; none → ``'mf_none'``; several →
+   ``'mf_ambiguous'``.
+
+Covariance (beyond the paper): the weighted centroid ``c = Σ wᵢxᵢ / Σ wᵢ`` moves by
+``(xᵢ - c)/W`` per unit of noise on ``wᵢ``, so with white noise σₙ on the filtered image
+``cov = k σₙ² Σ (xᵢ-c)(xᵢ-c)ᵀ / W² + floor²·I`` (σₙ estimated robustly from the raw window
+with Immerkær's Laplacian-difference operator; k calibrated on synthetic frames in
+``tests/vision/test_morphology.py``; the floor covers segmentation effects).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "MF_COV_SCALE",
+    "POLARITIES",
+    "BlobResult",
+    "hat_filter",
+    "morphological_detect",
+    "noise_sigma",
+    "structuring_element_size",
+    "template_polarity",
+]
+
+POLARITIES = ("auto", "dark", "bright", "both")
+
+#: Calibrated scale k of the centroid covariance (module docstring; test_morphology.py).
+MF_COV_SCALE = 1.2
+
+_LAPLACE_DIFF = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+_NAN2 = (float("nan"), float("nan"))
+
+
+@dataclass(frozen=True)
+class BlobResult:
+    """Outcome of the morphological search.
+
+    Attributes
+    ----------
+    ok : bool
+        Exactly one candidate was found and accepted.
+    uv : tuple of float
+        Sub-pixel centroid of the candidate, px (image coordinates); NaN if not ``ok``.
+    cov_uv : ndarray, shape (2, 2)
+        Covariance of ``uv``, px².
+    n_candidates : int
+        Candidates of the chosen polarity after the size test.
+    polarity : str
+        ``'dark'`` or ``'bright'`` (the one used), ``''`` if none could be run.
+    area_px : int
+        Foreground pixels of the accepted candidate (0 if none).
+    snr : float
+        Peak filter response of the accepted candidate above μ, in units of σ.
+    threshold : float
+        τ_bin used (grey levels).
+    reason : str or None
+        ``'mf_none'``, ``'mf_ambiguous'``, ``'target_at_border'`` (the single candidate touches
+        the image edge, so its centroid is biased), ``'region_outside_image'``, ``'masked'``.
+    """
+
+    ok: bool
+    uv: tuple[float, float]
+    cov_uv: np.ndarray
+    n_candidates: int
+    polarity: str
+    area_px: int
+    snr: float
+    threshold: float
+    reason: str | None = None
+
+
+def _fail(reason: str, polarity: str = "", n: int = 0, thr: float = float("nan")) -> BlobResult:
+    return BlobResult(False, _NAN2, np.full((2, 2), np.nan), n, polarity, 0, float("nan"), thr,
+                      reason)
+
+
+def structuring_element_size(
+    expected_wh_px: tuple[float, float], se_scale: float = 1.5
+) -> tuple[int, int]:
+    """Rectangular all-ones structuring element for a target of the given size.
+
+    Parameters
+    ----------
+    expected_wh_px : (w, h)
+        Expected target extent in the image, px (from the range hint).
+    se_scale : float
+        Element size relative to the target.
+
+    Returns
+    -------
+    (kw, kh) : odd ints, at least 3
+    """
+    out = []
+    for s in expected_wh_px:
+        if not np.isfinite(s) or s <= 0:
+            raise ValueError(f"expected_wh_px: {expected_wh_px} must be positive and finite")
+        k = max(3, int(np.ceil(se_scale * s)))
+        out.append(k + 1 - k % 2)
+    return out[0], out[1]
+
+
+def hat_filter(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str) -> np.ndarray:
+    """Bottom-hat (``'dark'``) or top-hat (``'bright'``) of a grey patch.
+
+    Parameters
+    ----------
+    patch : ndarray, shape (h, w), float32 or uint8
+    ksize_wh : (kw, kh)
+        Structuring element size, px.
+    polarity : {'dark', 'bright'}
+
+    Returns
+    -------
+    ndarray, same shape and dtype, non-negative: the target's contrast where it is.
+    """
+    se = cv2.getStructuringElement(cv2.MORPH_RECT, (int(ksize_wh[0]), int(ksize_wh[1])))
+    if polarity == "dark":
+        op = cv2.MORPH_BLACKHAT
+    elif polarity == "bright":
+        op = cv2.MORPH_TOPHAT
+    else:
+        raise ValueError(f"polarity: {polarity!r} must be 'dark' or 'bright'")
+    # BORDER_REPLICATE: a target near the crop edge is not filled by a synthetic border.
+    return cv2.morphologyEx(patch, op, se, borderType=cv2.BORDER_REPLICATE)
+
+
+def noise_sigma(patch: np.ndarray) -> float:
+    """Robust white-noise standard deviation of a grey patch, grey levels.
+
+    Immerkær's operator (second differences, zero on planes and linear gradients) has a
+    response of standard deviation 6σ for white noise σ; the median of its absolute value
+    makes the estimate insensitive to the few edge pixels of a small target.
+    """
+    if patch.shape[0] < 3 or patch.shape[1] < 3:
+        return float("nan")
+    r = cv2.filter2D(patch.astype(np.float32), -1, _LAPLACE_DIFF, borderType=cv2.BORDER_REFLECT)
+    inner = r[1:-1, 1:-1]
+    return float(1.4826 * np.median(np.abs(inner)) / 6.0)
+
+
+def template_polarity(
+    template: np.ndarray, min_contrast: float = 3.0, core_wh: tuple[float, float] | None = None
+) -> str:
+    """Polarity of the target in a template: ``'dark'``, ``'bright'`` or ``'both'`` (unclear).
+
+    The mean of the central region (``core_wh`` px, default the inner half of each dimension)
+    is compared with the median of the border ring (outer sixth); a difference of at least
+    ``min_contrast`` grey levels decides.
+    """
+    t = np.asarray(template, dtype=np.float32)
+    h, w = t.shape
+    if h < 3 or w < 3:
+        return "both"
+    cw, ch = (w / 2.0, h / 2.0) if core_wh is None else (float(core_wh[0]), float(core_wh[1]))
+    cw, ch = min(max(cw, 1.0), w), min(max(ch, 1.0), h)
+    cw0, ch0 = int(round((w - cw) / 2.0)), int(round((h - ch) / 2.0))
+    centre = float(t[ch0 : h - ch0, cw0 : w - cw0].mean())
+    bh, bw = max(1, h // 6), max(1, w // 6)
+    ring = np.concatenate([t[:bh].ravel(), t[-bh:].ravel(), t[:, :bw].ravel(), t[:, -bw:].ravel()])
+    d = centre - float(np.median(ring))
+    if d <= -min_contrast:
+        return "dark"
+    if d >= min_contrast:
+        return "bright"
+    return "both"
+
+
+def _stats(values: np.ndarray, stats: str, sigma_floor: float) -> tuple[float, float]:
+    if stats == "robust":
+        mu = float(np.median(values))
+        sigma = 1.4826 * float(np.median(np.abs(values - mu)))
+    elif stats == "plain":
+        mu, sigma = float(values.mean()), float(values.std())
+    else:
+        raise ValueError(f"stats: {stats!r} must be 'robust' or 'plain'")
+    return mu, max(sigma, sigma_floor)
+
+
+def morphological_detect(
+    image: np.ndarray,
+    center_bounds: tuple[float, float, float, float],
+    expected_wh_px: tuple[float, float],
+    *,
+    n_bh: float = 6.0,
+    polarity: str = "auto",
+    template: np.ndarray | None = None,
+    stats: str = "robust",
+    se_scale: float = 1.5,
+    merge_px: float = 1.5,
+    min_blob_px: int = 4,
+    min_blob_frac: float = 0.1,
+    max_blob_frac: float = 4.0,
+    sigma_floor: float = 1.0,
+    valid_mask: np.ndarray | None = None,
+    cov_scale: float = MF_COV_SCALE,
+    cov_floor_px: float = 0.07,
+    exclude: tuple[tuple[float, float, float], ...] = (),
+) -> BlobResult:
+    """Search one target by morphological filtering inside a window.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        Grey image.
+    center_bounds : (u_lo, u_hi, v_lo, v_hi)
+        Window of admissible target-centre positions, px (the TM-inside window).
+    expected_wh_px : (w, h)
+        Expected target size, px (range-scaled); sets the structuring element and size limits.
+    n_bh : float
+        Binarisation factor n_BH of eq. (6).
+    polarity : {'auto', 'dark', 'bright', 'both'}
+        ``'auto'``: from ``template`` if it is clear, else ``'both'``; ``'both'``: run the two
+        filters, keep the polarity whose strongest response (in σ units) is larger.
+    template : ndarray, optional
+        Current template, for the automatic polarity.
+    stats : {'robust', 'plain'}
+        How μ_BH and σ_BH of eq. (6) are estimated (module docstring).
+    se_scale, merge_px, min_blob_px, min_blob_frac, max_blob_frac : float
+        Structuring-element scale; distance below which fragments merge, px; minimum size
+        ``max(min_blob_px, min_blob_frac·w·h)`` and maximum size ``max_blob_frac·w·h`` of a
+        candidate, px.
+    sigma_floor : float
+        Lower bound of σ_BH, grey levels (a noise-free synthetic window has MAD 0).
+    valid_mask : ndarray of bool, shape (H, W), optional
+        ``False`` marks pixels to ignore (burned-in text).
+    cov_scale, cov_floor_px : float
+        Covariance calibration and floor (module docstring).
+    exclude : sequence of (u, v, radius)
+        Candidates whose centroid lies within ``radius`` px of ``(u, v)`` are ignored (another
+        target claimed them in this frame).
+
+    Returns
+    -------
+    BlobResult
+    """
+    if polarity not in POLARITIES:
+        raise ValueError(f"polarity: {polarity!r} not in {POLARITIES}")
+    H, W = image.shape[:2]
+    u_lo, u_hi, v_lo, v_hi = (float(b) for b in center_bounds)
+    if not all(np.isfinite((u_lo, u_hi, v_lo, v_hi))):
+        return _fail("region_outside_image")
+    ew, eh = float(expected_wh_px[0]), float(expected_wh_px[1])
+    kw, kh = structuring_element_size((ew, eh), se_scale)
+    # Analysed pixels: every pixel of a target whose centre is in the window ...
+    a_u0 = int(np.floor(u_lo - 0.5 * ew))
+    a_u1 = int(np.ceil(u_hi + 0.5 * ew))
+    a_v0 = int(np.floor(v_lo - 0.5 * eh))
+    a_v1 = int(np.ceil(v_hi + 0.5 * eh))
+    a_u0, a_v0 = max(a_u0, 0), max(a_v0, 0)
+    a_u1, a_v1 = min(a_u1, W - 1), min(a_v1, H - 1)
+    if a_u1 - a_u0 < 2 or a_v1 - a_v0 < 2:
+        return _fail("region_outside_image")
+    # ... and around them a margin of one structuring element, so the filter is exact there.
+    f_u0, f_v0 = max(a_u0 - kw, 0), max(a_v0 - kh, 0)
+    f_u1, f_v1 = min(a_u1 + kw, W - 1), min(a_v1 + kh, H - 1)
+    crop = image[f_v0 : f_v1 + 1, f_u0 : f_u1 + 1]
+    if crop.dtype != np.float32:
+        crop = crop.astype(np.float32)
+    ou, ov = a_u0 - f_u0, a_v0 - f_v0  # analysed region inside the crop
+    ah, aw = a_v1 - a_v0 + 1, a_u1 - a_u0 + 1
+    valid = None
+    if valid_mask is not None:
+        vm = valid_mask[f_v0 : f_v1 + 1, f_u0 : f_u1 + 1]
+        if not vm.all():
+            # Pixels within one element of masked ones see the mask's edges: drop them too.
+            inv = cv2.dilate((~vm).astype(np.uint8), np.ones((kh, kw), np.uint8))
+            valid = inv[ov : ov + ah, ou : ou + aw] == 0
+            if not valid.any():
+                return _fail("masked")
+
+    pol = polarity
+    if pol == "auto":
+        pol = template_polarity(template) if template is not None else "both"
+    tried = ["dark", "bright"] if pol == "both" else [pol]
+
+    best = None
+    for p in tried:
+        F = hat_filter(crop, (kw, kh), p)[ov : ov + ah, ou : ou + aw]
+        vals = F[valid] if valid is not None else F.ravel()
+        mu, sigma = _stats(vals, stats, sigma_floor)
+        thr = mu + n_bh * sigma
+        fg = thr < F
+        if valid is not None:
+            fg &= valid
+        peak = float(F[fg].max()) if fg.any() else float(F.max())
+        snr = (peak - mu) / sigma
+        if best is None or snr > best[0]:
+            best = (snr, p, F, fg, mu, sigma, thr)
+    snr, pol_used, F, fg, mu, sigma, thr = best
+    if not fg.any():
+        return _fail("mf_none", pol_used, 0, thr)
+
+    # Merge fragments closer than merge_px: threshold the distance to the nearest foreground.
+    fg8 = fg.astype(np.uint8)
+    if merge_px > 0:
+        dist = cv2.distanceTransform(np.uint8(1) - fg8, cv2.DIST_L2, 3)
+        merged = (dist <= merge_px).astype(np.uint8)
+    else:
+        merged = fg8
+    n_lab, labels, st, _ = cv2.connectedComponentsWithStats(merged, connectivity=8)
+    area_ref = ew * eh
+    min_area = max(float(min_blob_px), min_blob_frac * area_ref)
+    max_area = max(max_blob_frac * area_ref, min_area + 1)
+    # Foreground pixels per merged label (the dilation ring is not evidence).
+    counts = np.bincount(labels[fg], minlength=n_lab)
+    # Weighted centroids of every label, in one pass: weights = response above the background.
+    wmap = np.maximum(F - mu, 0.0)
+    if valid is not None:
+        wmap = np.where(valid, wmap, 0.0)
+    lab_flat = labels.ravel()
+    wsum = np.bincount(lab_flat, weights=wmap.ravel(), minlength=n_lab)
+    yy, xx = np.indices(labels.shape)
+    wx = np.bincount(lab_flat, weights=(wmap * xx).ravel(), minlength=n_lab)
+    wy = np.bincount(lab_flat, weights=(wmap * yy).ravel(), minlength=n_lab)
+    cands = []
+    for lab in range(1, n_lab):
+        if not (min_area <= counts[lab] <= max_area) or wsum[lab] <= 0:
+            continue
+        cu_l = wx[lab] / wsum[lab] + a_u0
+        cv_l = wy[lab] / wsum[lab] + a_v0
+        if not (u_lo - 0.5 <= cu_l <= u_hi + 0.5 and v_lo - 0.5 <= cv_l <= v_hi + 0.5):
+            continue
+        if any((cu_l - eu) ** 2 + (cv_l - ev) ** 2 <= er * er for eu, ev, er in exclude):
+            continue
+        cands.append((lab, cu_l, cv_l))
+    if not cands:
+        return _fail("mf_none", pol_used, 0, thr)
+    if len(cands) > 1:
+        return _fail("mf_ambiguous", pol_used, len(cands), thr)
+    lab, cu_l, cv_l = cands[0]
+    x0, y0, bw, bh_ = st[lab, 0], st[lab, 1], st[lab, 2], st[lab, 3]
+    if (x0 + a_u0 <= 0 or y0 + a_v0 <= 0 or x0 + a_u0 + bw - 1 >= W - 1
+            or y0 + a_v0 + bh_ - 1 >= H - 1):
+        return _fail("target_at_border", pol_used, 1, thr)
+
+    # Refine on a fixed box around the candidate (1.2 × the expected size + 1 px each side):
+    # the segmented region itself changes with the noise realisation (thin parts of the target
+    # hover around the threshold), which would move the centroid more than the noise on the
+    # weights does; a box of fixed size does not.
+    bw2 = 0.6 * ew + 1.0
+    bh2 = 0.6 * eh + 1.0
+    cx, cy = cu_l - a_u0, cv_l - a_v0
+    for _ in range(2):
+        x0b, x1b = max(int(np.floor(cx - bw2)), 0), min(int(np.ceil(cx + bw2)), aw - 1)
+        y0b, y1b = max(int(np.floor(cy - bh2)), 0), min(int(np.ceil(cy + bh2)), ah - 1)
+        wb = wmap[y0b : y1b + 1, x0b : x1b + 1]
+        Wt = float(wb.sum())
+        if Wt <= 0:
+            break
+        xs = np.arange(x0b, x1b + 1, dtype=float)
+        ys = np.arange(y0b, y1b + 1, dtype=float)
+        cx = float((wb.sum(axis=0) @ xs) / Wt)
+        cy = float((wb.sum(axis=1) @ ys) / Wt)
+    cu_l, cv_l = cx + a_u0, cy + a_v0
+    # Covariance of the weighted centroid under white noise on the weights.
+    gx, gy = np.meshgrid(xs - cx, ys - cy)
+    M = np.array([[np.sum(gx * gx), np.sum(gx * gy)], [np.sum(gx * gy), np.sum(gy * gy)]])
+    M /= Wt * Wt
+    raw = crop[ov : ov + ah, ou : ou + aw]
+    sn = noise_sigma(raw)
+    if not np.isfinite(sn) or sn <= 0:
+        sn = sigma_floor
+    import os
+    _m = os.environ.get("MFSIG", "raw")
+    if _m == "bh":
+        sn = sigma
+    elif _m == "max":
+        sn = max(sn, sigma)
+    cov = cov_scale * sn * sn * M + (cov_floor_px**2) * np.eye(2)
+    sel = labels == lab
+    peak = float(F[sel].max())
+    return BlobResult(True, (float(cu_l), float(cv_l)), cov, 1, pol_used, int(counts[lab]),
+                      float((peak - mu) / sigma), float(thr), None)
