@@ -104,8 +104,26 @@ def cmd_validate(args) -> int:
 
 
 def _print_summary(summary: dict, root) -> None:
-    _eprint(f"{root}: valid")
-    _eprint(json.dumps(summary, indent=2, default=_json_default))
+    """Vehicles, sensors, durations and rates of a valid flight, as a table on stderr."""
+    from .io import Flight
+
+    rendered = Flight.open(root).meta.images
+    _eprint(f"{root}: valid — scenario {summary.get('scenario')}, seed {summary.get('seed')}, "
+            f"{summary.get('duration_s', float('nan')):.1f} s, origin {summary.get('origin')}")
+    for name, v in summary.get("vehicles", {}).items():
+        targets = f", targets {', '.join(v['targets'])}" if v.get("targets") else ""
+        _eprint(f"  {name} ({v.get('role')}{targets})")
+        for stream, st in v.get("streams", {}).items():
+            _eprint(f"    {stream:<20} {st.get('rows', 0):>7} rows  {st.get('duration_s', 0.0):8.1f} s"
+                    f"  {st.get('rate_hz', float('nan')):8.3f} Hz")
+        for cam, im in v.get("images", {}).items():
+            what = f"{im.get('count')} frames {im.get('width')}x{im.get('height')}" if rendered else "not rendered"
+            _eprint(f"    {cam + ' images':<20} {what}")
+    for r in summary.get("relative", []):
+        _eprint(f"  relative {r['base']} -> {r['rover']}: {r.get('epochs', r.get('rows'))} epochs, "
+                f"{r.get('rate_hz', float('nan')):.3f} Hz")
+    for k in summary.get("links", []):
+        _eprint(f"  link {k['from']} -> {k['to']}: {k.get('rows')} messages, {k.get('rate_hz', float('nan')):.3f} Hz")
 
 
 def cmd_stats(args) -> int:
@@ -162,6 +180,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--target", default=None, help="target vehicle (default: the tracker's first target)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_stats)
+
+    import importlib
+
+    from .commands import MODULES
+
+    for name in MODULES:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:  # a real import error inside the module: do not hide it
+                raise
+            continue
+        mod.register(sub)
 
     s = sub.add_parser("demo", help="the main job end to end on an embedded default")
     s.add_argument("--out", type=Path, default=Path("results/demo"))

@@ -94,10 +94,13 @@ class _Offset:
         return self.f.derivative(k)
 
 
-def _turns(sec: Section, duration: float, rng: np.random.Generator) -> TurnSchedule | None:
+def _turns(sec: Section, duration: float, rng: np.random.Generator, shortened: bool = False) -> TurnSchedule | None:
     if not sec.raw():
         return None
-    sec.check_keys({"count", "duration_s", "first_s", "end_margin_s", "jitter_s", "direction"})
+    sec.check_keys(
+        {"count", "duration_s", "first_s", "end_margin_s", "jitter_s", "direction"}
+        | ({"nominal_duration_s"} if shortened else set())
+    )
     k = sec.int("count", min=0, max=100)
     if k == 0:
         return None
@@ -108,7 +111,13 @@ def _turns(sec: Section, duration: float, rng: np.random.Generator) -> TurnSched
     direction = sec.str("direction", "alternate", choices=("alternate", "cw", "ccw", "random"))
     span = duration - first - margin - T
     if span <= 0 or k * T > span + T:
-        raise sec.error("count", f"{k} turns of {T} s do not fit in the flight ({duration} s)")
+        if not shortened:
+            raise sec.error("count", f"{k} turns of {T} s do not fit in the flight ({duration} s)")
+        # A flight shortened on the command line keeps the turns that fit, at the same spacing.
+        gap_nominal = (sec.float("nominal_duration_s", duration) - first - margin - T) / max(k - 1, 1)
+        k = 0 if span <= 0 else min(k, int(span // max(gap_nominal, T)) + 1)
+        if k == 0:
+            return None
     gap = span / max(k - 1, 1) if k > 1 else 0.0
     starts = first + gap * np.arange(k) + rng.uniform(-1, 1, k) * min(jitter, max(0.0, (gap - T) / 2))
     if direction == "alternate":
@@ -182,7 +191,11 @@ def _process(
 
 
 def build_trajectories(
-    vehicles: list[Section], duration: float, g_n: np.ndarray, rng: np.random.Generator
+    vehicles: list[Section],
+    duration: float,
+    g_n: np.ndarray,
+    rng: np.random.Generator,
+    nominal_duration: float | None = None,
 ) -> dict[str, VehicleMotion]:
     """Trajectories of all vehicles of a scenario.
 
@@ -196,6 +209,10 @@ def build_trajectories(
         Gravity in NED, m/s².
     rng : numpy.random.Generator
         Drawn in vehicle order, so a given seed always gives the same flight.
+    nominal_duration : float, optional
+        The scenario file's own duration when ``duration`` was shortened on the command line:
+        commanded turns that no longer fit are dropped (keeping their spacing) instead of
+        being an error.
 
     Returns
     -------
@@ -286,7 +303,13 @@ def build_trajectories(
             if wander_sig > 0
             else constant_spline(0.0, duration, 0.0)
         )
-        turns = _turns(y.section("turns", {}), duration, rng)
+        shortened = nominal_duration is not None and duration < nominal_duration
+        tsec = y.section("turns", {})
+        if shortened and tsec.raw():
+            tsec = Section(
+                {**tsec.raw(), "nominal_duration_s": nominal_duration}, tsec.path, tsec.source, tsec.line, tsec._marks
+            )
+        turns = _turns(tsec, duration, rng, shortened)
         offset = y.float("offset_deg", 0.0) * _D2R
         pos = positions[name]
         if mode == "track":

@@ -70,6 +70,7 @@ class Scenario:
     source: str
     seed: int
     duration_s: float
+    nominal_duration_s: float
     origin: Origin
     gps_week: int
     gps_tow_s: float
@@ -300,6 +301,7 @@ def load_scenario(
         source=str(path),
         seed=root.int("seed", 0, min=0),
         duration_s=dur,
+        nominal_duration_s=root.float("duration_s"),
         origin=origin,
         gps_week=g.int("week", min=0, max=10000),
         gps_tow_s=g.float("tow_s", min=0.0, max=604800.0),

@@ -702,7 +702,9 @@ def simulate_flight(
 
     origin = sc.origin
     g_n, w_ie_n = gravity_n(origin), earth_rate_n(origin)
-    motions = build_trajectories(list(sc.vehicle_sections), sc.duration_s, g_n, gen("motion"))
+    motions = build_trajectories(
+        list(sc.vehicle_sections), sc.duration_s, g_n, gen("motion"), nominal_duration=sc.nominal_duration_s
+    )
     ctx = SimContext(sc, seed, origin, g_n, w_ie_n, motions)
     w = FlightWriter(partial)
     summary: dict = {"scenario": sc.name, "seed": seed, "duration_s": sc.duration_s, "out": str(out)}

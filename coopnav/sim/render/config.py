@@ -115,7 +115,7 @@ class SceneConfig:
     cloud_speed_mps: float = 6.0
     cloud_direction_deg: float = 60.0
     wisps: bool = True
-    wisp_cover: float = 0.18
+    wisp_cover: float = 0.08
     wisp_band_deg: float = 6.0
     wisp_range_m: float = 40.0
     wisp_drift_deg_s: float = 0.15
@@ -123,7 +123,7 @@ class SceneConfig:
     terrain_brightness: float = 1.0
     terrain_height_m: float | None = None
     mountains: bool = True
-    mountain_height_m: float = 320.0
+    mountain_height_m: float = 220.0
     mountain_distance_m: float = 6000.0
     tree_line: bool = True
     tree_distance_m: float = 700.0

@@ -154,7 +154,9 @@ class TargetLabel:
     ----------
     name : str
     in_fov : bool
-        The target's body origin projects inside the image, in front of the camera.
+        The target's body origin projects inside the image, in front of the camera. A target
+        so close that it would cover more than 400 px (closer than ~2 m) is not rendered and is
+        labelled out of view.
     u, v : float
         Coverage-weighted centroid of the target's *visible* pixels in the final (distorted)
         image, after occlusion by wisps, px. NaN when not in the field of view.
@@ -184,10 +186,11 @@ class TargetLabel:
     background: str
 
     def as_row(self) -> dict:
-        """Columns of the labels file (the names used by ``coopnav.io``)."""
+        """Columns of the labels file (names and types of ``coopnav.io``'s ``labels`` kind:
+        ``in_fov`` as 0/1, NaN for the pixel fields of a target out of view)."""
         return {
             "target": self.name,
-            "in_fov": bool(self.in_fov),
+            "in_fov": int(self.in_fov),
             "u": self.u,
             "v": self.v,
             "box_u0": self.box_u0,

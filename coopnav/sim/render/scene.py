@@ -82,7 +82,8 @@ class BackgroundLayers:
     radiance : ndarray, shape (h, w, C), float32
         Final background radiance (wisps included).
     terrain : ndarray, shape (h, w), float32
-        1 where the ray ends on the ground, the tree line or the mountains, else 0.
+        Coverage of the pixel by the ground, the tree line or the mountains (0–1; fractional
+        on the antialiased skyline).
     cloud : ndarray, shape (h, w), float32
         Opacity of clouds and wisps along the ray (0 = clear).
     wisp_alpha : ndarray, shape (h, w), float32
@@ -331,7 +332,8 @@ class Scene:
 
     def _build_skyline(self, rng: np.random.Generator) -> None:
         cfg = self.cfg
-        env_m = smoothstep(-0.4, 0.5, fbm_1d(rng, _N_AZ, beta=4.0, k_min=1.0))
+        # The ridge rises over about 40 % of the horizon.
+        env_m = smoothstep(0.0, 0.8, fbm_1d(rng, _N_AZ, beta=4.0, k_min=1.0))
         ridge = np.clip(0.55 + 0.35 * fbm_1d(rng, _N_AZ, beta=2.3, k_min=2.0), 0.1, 1.3)
         H_m = cfg.mountain_height_m * env_m * ridge if cfg.mountains else np.zeros(_N_AZ)
         D_m = cfg.mountain_distance_m * np.clip(1.0 + 0.25 * fbm_1d(rng, _N_AZ, 4.0), 0.5, 2.0)
@@ -355,7 +357,7 @@ class Scene:
         window = np.sin(np.linspace(0.0, np.pi, rows)) ** 0.7  # exactly 0 on the edge rows
         # Soft, semi-transparent wisps: opacity grows gradually into the patches and varies
         # inside them (0.45–0.8).
-        o = _coverage(u, cfg.wisp_cover, 0.12) * (0.45 + 0.35 * u)
+        o = _coverage(u, cfg.wisp_cover, 0.06) * (0.45 + 0.35 * u)
         o = o * window[:, None]
         if not cfg.wisps or cfg.wisp_cover == 0:
             o = np.zeros_like(o)
@@ -378,6 +380,12 @@ class Scene:
                 np.float32
             )
             self._skyline_max = float(max(self._sky_tan_t.max(), self._sky_tan_m.max(), 0.0))
+            top = np.maximum(np.maximum(self._sky_tan_t, self._sky_tan_m), 0.0)
+            bin_rad = 2 * np.pi / _N_AZ
+            slope = (np.roll(top, -1) - np.roll(top, 1)) / (2 * bin_rad)
+            self._sky_top = top.astype(np.float32)
+            # d tan(skyline) / d azimuth, clamped: crown flanks are near-vertical.
+            self._sky_slope = np.clip(np.abs(slope), 0.0, 30.0).astype(np.float32)
             self._skyline_h = h
         return self._skyline_max
 
@@ -557,11 +565,12 @@ class Scene:
         W_pm = soft[..., C + 3 :]
         terrain = np.zeros((rows, cols), f32)
 
-        # ---- terrain: only rays below the highest skyline can hit it
+        # ---- terrain: only rays below (or within a few pixels of) the skyline can hit it
         dN, dE, dD = (c.ravel() for c in d_sharp)
         hn = np.sqrt(dN * dN + dE * dE) + f32(1e-6)
         tan_el = -dD / hn
-        cand = np.flatnonzero(tan_el < self.skyline_max(h))
+        pix = f32(pixel_angle_rad)
+        cand = np.flatnonzero(tan_el < self.skyline_max(h) + 3.0 * pix)
         if cand.size:
             te, hnc = tan_el[cand], hn[cand]
             dNc, dEc, upc = dN[cand], dE[cand], -dD[cand]
@@ -570,17 +579,30 @@ class Scene:
             ib = (az + f32(_N_AZ + 0.5)).astype(np.int32) & (_N_AZ - 1)
             tan_t, D_t = self._sky_tan_t[ib], self._D_t32[ib]
             tan_m, D_m = self._sky_tan_m[ib], self._D_m32[ib]
+            # The skyline is the highest of tree tops, ridge and the (flat-earth) horizon; a ray
+            # below it hits the terrain. Which feature: the nearest one the ray reaches.
+            top, slope = self._sky_top[ib], self._sky_slope[ib]
+            f = top - te
             ground = te < 0
             r_g = np.where(ground, f32(h) / np.maximum(-te, f32(1e-6)), f32(1e9))
             tree_hit = (te < tan_t) & (r_g > D_t)
             mtn_hit = (te < tan_m) & (r_g > D_m) & ~tree_hit
-            hit = ground | tree_hit | mtn_hit
-            t_g = np.where(ground, np.minimum(r_g / hnc, f32(6.0e4)), f32(0.0))
+            # Rays just above the skyline take the radiance of the feature forming it.
+            above = f <= 0
+            top_tree = above & (tan_t >= tan_m) & (tan_t >= 0)
+            top_mtn = above & (tan_m > tan_t) & (tan_m >= 0)
+            tree_hit |= top_tree
+            mtn_hit |= top_mtn
+            ground = ground & ~tree_hit & ~mtn_hit
+            # Antialiased coverage of the silhouette: signed distance to the skyline in pixels,
+            # |grad f| = pixel angle · sqrt(1 + slope²) in any camera roll.
+            cov = np.clip(f32(0.5) + f / (pix * np.sqrt(f32(1.0) + slope * slope)), 0.0, 1.0)
+            t_g = np.where(ground | above, np.minimum(r_g / hnc, f32(6.0e4)), f32(0.0))
             gx = f32(p_n_cam[1]) + dEc * t_g
             gy = f32(p_n_cam[0]) + dNc * t_g
             # Pixel footprint on the ground, leaning to its (long) radial extent t·α/sin(graze):
             # distant grazing ground is blurred along the view rather than aliased.
-            fp = t_g * f32(pixel_angle_rad) / np.maximum(-upc, f32(1e-3)) ** f32(0.8)
+            fp = t_g * pix / np.maximum(-upc, f32(1e-3)) ** f32(0.8)
             alb = self._ground_albedo(gx, gy, fp)
             dist = t_g
             tm = np.flatnonzero(tree_hit | mtn_hit)
@@ -599,10 +621,11 @@ class Scene:
             L_air = self.L_hor + (f32(0.8) * glare)[:, None]
             L_terr = alb * (E_g * T) + L_air * (f32(1.0) - T)
             Lf = L.reshape(-1, C)
-            Lf[cand] = np.where(hit[:, None], L_terr, Lf[cand])
-            terrain.reshape(-1)[cand] = hit
+            L_sky = Lf[cand]
+            Lf[cand] = L_sky + (L_terr - L_sky) * cov[:, None]
+            terrain.reshape(-1)[cand] = cov
             cf = cloud.reshape(-1)
-            cf[cand] = np.where(hit, f32(0.0), cf[cand])
+            cf[cand] = cf[cand] * (f32(1.0) - cov)
         # Wisps float in front of everything (beyond wisp_range_m).
         L = L * (f32(1.0) - o)[..., None] + W_pm
         return BackgroundLayers(

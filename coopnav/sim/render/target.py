@@ -251,6 +251,9 @@ def _convex_hull(pts: np.ndarray) -> np.ndarray:
 def _raster_convex(poly: np.ndarray, shape: tuple[int, int]):
     """Point-sample a convex polygon at the integer sample centres of a (rows, cols) canvas.
 
+    A sample is inside when it is on the inner side of (or on) every edge. For the small
+    polygons of the model, one broadcast over (edges, rows, cols) is the fastest exact way.
+
     Returns ``(r0, c0, mask)`` with ``mask`` covering ``[r0:r0+h, c0:c0+w]``, or None.
     """
     rows, cols = shape
@@ -260,20 +263,21 @@ def _raster_convex(poly: np.ndarray, shape: tuple[int, int]):
     y1 = min(int(np.floor(poly[:, 1].max())), rows - 1)
     if x1 < x0 or y1 < y0:
         return None
-    a = poly
-    b = np.roll(poly, -1, axis=0)
-    ex, ey = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    ax, ay = poly[:, 0], poly[:, 1]
+    nxt = np.r_[1 : len(poly), 0]
+    ex, ey = ax[nxt] - ax, ay[nxt] - ay
     # Orientation-independent: the signed area fixes which side is inside.
-    area2 = np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1])
+    area2 = float(np.dot(ax, ay[nxt]) - np.dot(ax[nxt], ay))
     if abs(area2) < 1e-12:
         return None
-    sgn = 1.0 if area2 > 0 else -1.0
+    if area2 < 0:
+        ex, ey = -ex, -ey
     xs = np.arange(x0, x1 + 1, dtype=np.float64)
     ys = np.arange(y0, y1 + 1, dtype=np.float64)
-    # Edge function e_i(x, y) = ex_i (y - ay_i) - ey_i (x - ax_i) ≥ 0 inside (for sgn = +1).
-    fx = -ey[:, None] * (xs[None, :] - a[:, 0][:, None])  # (n, w)
-    fy = ex[:, None] * (ys[None, :] - a[:, 1][:, None])  # (n, h)
-    inside = np.all(sgn * (fy[:, :, None] + fx[:, None, :]) >= 0.0, axis=0)
+    # Edge function e_i(x, y) = ex_i (y - ay_i) - ey_i (x - ax_i) ≥ 0 inside.
+    fx = ey[:, None] * (xs[None, :] - ax[:, None])  # (n, w)
+    fy = ex[:, None] * (ys[None, :] - ay[:, None])  # (n, h)
+    inside = np.all(fy[:, :, None] >= fx[:, None, :], axis=0)
     return y0, x0, inside
 
 
