@@ -59,3 +59,7 @@ vehicles:
       yaw: {mode: random, sigma_deg: 30.0, knot_s: 60.0}
 
 link: {rate_hz: 1.0, latency_s: 0.05, latency_jitter_s: 0.01, drop_prob: 0.0}
+
+# Renderer settings (coopnav.sim.render.SceneConfig; docs/renderer.md): the son looks up at the
+# father against the sky; midday sun.
+camera_scene: {sun_azimuth_deg: 180.0, sun_elevation_deg: 55.0, cloud_cover: 0.30, wisp_cover: 0.04}

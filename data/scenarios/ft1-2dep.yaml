@@ -71,3 +71,6 @@ vehicles:
       yaw: {mode: random, sigma_deg: 40.0, knot_s: 60.0}
 
 link: {rate_hz: 1.0, latency_s: 0.05, latency_jitter_s: 0.01, drop_prob: 0.0}
+
+# Renderer settings (coopnav.sim.render.SceneConfig; docs/renderer.md): as ft1.
+camera_scene: {sun_azimuth_deg: 135.0, sun_elevation_deg: 38.0, cloud_cover: 0.30, wisp_cover: 0.06}

@@ -57,3 +57,7 @@ vehicles:
       yaw: {mode: random, sigma_deg: 40.0, knot_s: 60.0}
 
 link: {rate_hz: 1.0, latency_s: 0.05, latency_jitter_s: 0.01, drop_prob: 0.0}
+
+# Renderer settings (coopnav.sim.render.SceneConfig; docs/renderer.md): lower sun in the west,
+# more clouds and wisps: more frequent background changes than ft1 (the paper's Section 5.3).
+camera_scene: {sun_azimuth_deg: 250.0, sun_elevation_deg: 22.0, cloud_cover: 0.45, wisp_cover: 0.10}

@@ -56,3 +56,7 @@ vehicles:
       yaw: {mode: random, sigma_deg: 40.0, knot_s: 60.0}
 
 link: {rate_hz: 1.0, latency_s: 0.05, latency_jitter_s: 0.01, drop_prob: 0.0}
+
+# Renderer settings (coopnav.sim.render.SceneConfig; docs/renderer.md): low sun (saturated
+# patches when the chief faces it), the most clouds and wisps of the three flights.
+camera_scene: {sun_azimuth_deg: 200.0, sun_elevation_deg: 15.0, cloud_cover: 0.50, wisp_cover: 0.12}
