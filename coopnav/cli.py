@@ -103,27 +103,32 @@ def cmd_validate(args) -> int:
     return 0
 
 
+def _num(x, fmt: str) -> str:
+    """Format a number, or '-' for a missing one (a one-row stream has no rate)."""
+    return format(x, fmt) if isinstance(x, (int, float)) else "-"
+
+
 def _print_summary(summary: dict, root) -> None:
     """Vehicles, sensors, durations and rates of a valid flight, as a table on stderr."""
     from .io import Flight
 
     rendered = Flight.open(root).meta.images
     _eprint(f"{root}: valid — scenario {summary.get('scenario')}, seed {summary.get('seed')}, "
-            f"{summary.get('duration_s', float('nan')):.1f} s, origin {summary.get('origin')}")
+            f"{_num(summary.get('duration_s'), '.1f')} s, origin {summary.get('origin')}")
     for name, v in summary.get("vehicles", {}).items():
         targets = f", targets {', '.join(v['targets'])}" if v.get("targets") else ""
         _eprint(f"  {name} ({v.get('role')}{targets})")
         for stream, st in v.get("streams", {}).items():
-            _eprint(f"    {stream:<20} {st.get('rows', 0):>7} rows  {st.get('duration_s', 0.0):8.1f} s"
-                    f"  {st.get('rate_hz', float('nan')):8.3f} Hz")
+            _eprint(f"    {stream:<20} {st.get('rows', 0):>7} rows  {_num(st.get('duration_s'), '8.1f')} s"
+                    f"  {_num(st.get('rate_hz'), '8.3f')} Hz")
         for cam, im in v.get("images", {}).items():
             what = f"{im.get('count')} frames {im.get('width')}x{im.get('height')}" if rendered else "not rendered"
             _eprint(f"    {cam + ' images':<20} {what}")
     for r in summary.get("relative", []):
         _eprint(f"  relative {r['base']} -> {r['rover']}: {r.get('epochs', r.get('rows'))} epochs, "
-                f"{r.get('rate_hz', float('nan')):.3f} Hz")
+                f"{_num(r.get('rate_hz'), '.3f')} Hz")
     for k in summary.get("links", []):
-        _eprint(f"  link {k['from']} -> {k['to']}: {k.get('rows')} messages, {k.get('rate_hz', float('nan')):.3f} Hz")
+        _eprint(f"  link {k['from']} -> {k['to']}: {k.get('rows')} messages, {_num(k.get('rate_hz'), '.3f')} Hz")
 
 
 def cmd_stats(args) -> int:

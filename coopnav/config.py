@@ -151,10 +151,11 @@ class Section:
             raise self.error(key, f"expected true/false, got {v!r}")
         return v
 
-    def floats(self, key: str, n: int | None = None, default: Any = _MISSING) -> list[float]:
-        """A list of finite floats (of length ``n`` if given); a scalar is broadcast to ``n``."""
+    def floats(self, key: str, n: int | None = None, default: Any = _MISSING, *, broadcast: bool = True) -> list[float]:
+        """A list of finite floats (of length ``n`` if given); a scalar is broadcast to ``n``
+        unless ``broadcast`` is false (for values such as intrinsics, where it is a mistake)."""
         v = self.get(key, default)
-        if isinstance(v, (int, float)) and not isinstance(v, bool) and n is not None:
+        if broadcast and isinstance(v, (int, float)) and not isinstance(v, bool) and n is not None:
             v = [v] * n
         if not isinstance(v, (list, tuple)) or not all(
             isinstance(x, (int, float)) and not isinstance(x, bool) for x in v

@@ -47,7 +47,10 @@ def fix_positions_n(flight: Flight, vehicle: str) -> tuple[np.ndarray, np.ndarra
 
 
 def _interp_rows(t_src: np.ndarray, x: np.ndarray, t: np.ndarray, max_gap_s: float = 2.5) -> np.ndarray:
-    """Linear interpolation of (N, 3) rows; NaN where the bracketing samples are too far apart."""
+    """Linear interpolation of (N, 3) rows; NaN where the bracketing samples are too far apart
+    (everywhere when there are fewer than two samples, e.g. a son without any fix)."""
+    if t_src.size < 2:
+        return np.full((np.size(t), x.shape[1] if x.ndim == 2 else 3), np.nan)
     out = np.stack([np.interp(t, t_src, x[:, k]) for k in range(x.shape[1])], -1)
     i1 = np.clip(np.searchsorted(t_src, t), 1, t_src.size - 1)
     gap = t_src[i1] - t_src[i1 - 1]

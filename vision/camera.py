@@ -55,9 +55,14 @@ class PinholeCamera:
             val = getattr(self, name)
             if not np.isfinite(val) or val <= 0:
                 raise ValueError(f"camera {name}: {val} must be a positive focal length in px")
-        for name in ("cu", "cv"):
-            if not np.isfinite(getattr(self, name)):
+        for name, size in (("cu", self.width), ("cv", self.height)):
+            val = getattr(self, name)
+            if not np.isfinite(val):
                 raise ValueError(f"camera {name}: not finite")
+            # A principal point outside the image is a calibration mistake (pixels vs. normalised
+            # units, or swapped axes), not an optical design.
+            if not -0.5 <= val <= float(size) - 0.5:
+                raise ValueError(f"camera {name}: {val} px lies outside the image (0 … {size})")
         d = tuple(float(x) for x in self.dist)
         if len(d) != 4 or not all(np.isfinite(d)):
             raise ValueError(f"camera distortion: expected 4 finite radtan coefficients, got {self.dist}")

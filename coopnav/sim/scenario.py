@@ -146,9 +146,9 @@ def _camera(sec: Section, override_rate: float | None) -> CameraSpec:
             "resolution",
         }
     )
-    fu, fv, cu, cv = sec.floats("intrinsics", 4)
-    w, h = sec.floats("resolution", 2, [752, 480])
-    dist = tuple(sec.floats("distortion", 4, [0.0, 0.0, 0.0, 0.0]))
+    fu, fv, cu, cv = sec.floats("intrinsics", 4, broadcast=False)
+    w, h = sec.floats("resolution", 2, [752, 480], broadcast=False)
+    dist = tuple(sec.floats("distortion", 4, [0.0, 0.0, 0.0, 0.0], broadcast=False))
     try:
         camera = PinholeCamera(int(w), int(h), fu, fv, cu, cv, dist)
     except ValueError as exc:
@@ -231,8 +231,9 @@ def load_scenario(
         raise ConfigError(f"--camera-rate: {camera_rate_hz} Hz outside [0.1, 60]")
     o = root.section("origin")
     o.check_keys({"lat_deg", "lon_deg", "h_m"})
+    lat, lon, h = o.float("lat_deg"), o.float("lon_deg"), o.float("h_m")
     try:
-        origin = Origin(o.float("lat_deg"), o.float("lon_deg"), o.float("h_m"))
+        origin = Origin(lat, lon, h)
     except ValueError as exc:
         raise o.error("lat_deg", str(exc)) from None
     g = root.section("gps_start")

@@ -382,7 +382,8 @@ def camera_times(timing: CameraTiming, duration_s: float, rng: np.random.Generat
     t_true = timing.start_s + np.arange(0.0, duration_s - timing.start_s, 1.0 / timing.rate_hz)
     t_stamp = t_true + timing.time_offset_s + timing.jitter_s * rng.standard_normal(t_true.size)
     # Stamps must stay strictly increasing even with a large jitter.
-    t_stamp = np.maximum.accumulate(t_stamp + 1e-9 * np.arange(t_stamp.size))
+    eps = 1e-6 * np.arange(t_stamp.size)
+    t_stamp = np.maximum.accumulate(t_stamp - eps) + eps
     return t_true, t_stamp
 
 

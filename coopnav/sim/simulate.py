@@ -238,28 +238,25 @@ def _write_aux(w: FlightWriter, ctx: SimContext, v: VehicleSpec, rngs: dict[str,
 _RECEIVER_KEYS = {f for f in G.ReceiverErrorParams.__dataclass_fields__}
 
 
-def _receiver(ctx: SimContext, v: VehicleSpec, t: np.ndarray) -> tuple[G.ReceiverInput, np.ndarray]:
-    """Antenna trajectory in ECEF and the receiver's mask/error model."""
+def receiver_config(sc: Scenario, v: VehicleSpec) -> tuple[G.ElevationMask | G.CanyonMask, G.ReceiverErrorParams]:
+    """A vehicle's GNSS visibility mask and error model from its ``gnss:`` section.
+
+    Called for every vehicle before anything is written, so a bad value stops the run early.
+    """
     sec = v.gnss
     sec.check_keys(_RECEIVER_KEYS | {"mask", "elevation_mask_deg"})
-    traj = ctx.motions[v.name].trajectory
-    s = traj.sample(t)
-    r = v.r_ba_b
-    p_ant_n = s.p_n + s.C_nb @ r
-    v_ant_n = s.v_n + np.einsum("nij,nj->ni", s.C_nb, np.cross(s.w_nb_b, r))
-    p_e = ned_to_ecef(p_ant_n, ctx.origin)
-    v_e = v_ant_n @ ctx.origin.C_en.T
     el_mask = sec.float("elevation_mask_deg", 10.0, min=0.0, max=89.0)
     kind = sec.str("mask", "elevation", choices=("elevation", "canyon"))
     if kind == "canyon":
-        c = ctx.scenario.canyon
+        c = sc.canyon
         if not c.raw():
             raise sec.error("mask", "mask: canyon needs a top-level 'canyon' section in the scenario")
         c.check_keys({"width_m", "wall_height_m", "axis_azimuth_deg"})
+        width, height, axis = c.float("width_m"), c.float("wall_height_m"), c.float("axis_azimuth_deg", 0.0)
         try:
-            mask = G.CanyonMask(c.float("width_m"), c.float("wall_height_m"), c.float("axis_azimuth_deg", 0.0), el_mask)
+            mask = G.CanyonMask(width, height, axis, el_mask)
         except ValueError as exc:
-            raise c.error("width_m", str(exc)) from None
+            raise c.error(str(exc).split(":")[0] if str(exc).split(":")[0] in c else "width_m", str(exc)) from None
     else:
         mask = G.ElevationMask(el_mask)
     kwargs = {}
@@ -271,6 +268,18 @@ def _receiver(ctx: SimContext, v: VehicleSpec, t: np.ndarray) -> tuple[G.Receive
     except ValueError as exc:
         key = str(exc).split(":")[0]
         raise sec.error(key if key in sec else "mask", str(exc)) from None
+    return mask, params
+
+
+def _receiver(ctx: SimContext, v: VehicleSpec, t: np.ndarray) -> tuple[G.ReceiverInput, np.ndarray]:
+    """Antenna trajectory in ECEF and the receiver's mask/error model."""
+    mask, params = receiver_config(ctx.scenario, v)
+    s = ctx.motions[v.name].trajectory.sample(t)
+    r = v.r_ba_b
+    p_ant_n = s.p_n + s.C_nb @ r
+    v_ant_n = s.v_n + np.einsum("nij,nj->ni", s.C_nb, np.cross(s.w_nb_b, r))
+    p_e = ned_to_ecef(p_ant_n, ctx.origin)
+    v_e = v_ant_n @ ctx.origin.C_en.T
     return G.ReceiverInput(v.name, t, p_e, v_e, mask, params), p_ant_n
 
 
@@ -696,48 +705,64 @@ def simulate_flight(
         shutil.rmtree(partial)
     streams = dict(zip(_STREAMS, np.random.SeedSequence(seed).spawn(len(_STREAMS))))
 
-    def gen(stage: str, i: int = 0) -> np.random.Generator:
-        # One child per vehicle (by index in the scenario) inside each stage.
-        return np.random.default_rng(streams[stage].spawn(i + 1)[i])
+    # One child per vehicle (by index in the scenario) inside each stage, spawned once.
+    children = {k: ss.spawn(max(len(sc.vehicles), 1)) for k, ss in streams.items()}
 
+    def gen(stage: str, i: int = 0) -> np.random.Generator:
+        return np.random.default_rng(children[stage][i])
+
+    # Every section that is only read late is checked now, before anything is written.
+    for v in sc.vehicles:
+        if "gnss0" in v.sensors:
+            receiver_config(sc, v)
+    sc.gnss.check_keys({"rate_hz", "almanac"})
+    if images:
+        from .render import SceneConfig
+
+        SceneConfig.from_mapping(sc.camera_scene.raw() or None, source=f"{sc.source}: camera_scene")
     origin = sc.origin
     g_n, w_ie_n = gravity_n(origin), earth_rate_n(origin)
     motions = build_trajectories(
         list(sc.vehicle_sections), sc.duration_s, g_n, gen("motion"), nominal_duration=sc.nominal_duration_s
     )
     ctx = SimContext(sc, seed, origin, g_n, w_ie_n, motions)
-    w = FlightWriter(partial)
-    summary: dict = {"scenario": sc.name, "seed": seed, "duration_s": sc.duration_s, "out": str(out)}
-    for i, v in enumerate(sc.vehicles):
-        summary.update({f"{v.name}_{k}": val for k, val in _write_imu_and_truth(w, ctx, v, gen("imu", i)).items()})
-        _write_aux(w, ctx, v, {"mag": gen("mag", i), "baro": gen("baro", i), "ahrs": gen("ahrs", i)})
-        if ctx.motions[v.name].turns is not None:
-            summary[f"{v.name}_turns"] = ctx.motions[v.name].turns.count
-    ginfo = _gnss(w, ctx, gen("gnss"), gen("link"))
-    links = ginfo.pop("_links")
-    summary.update(ginfo)
-    summary.update(_cameras(w, ctx, {"camera": gen("camera"), "render": gen("render")}, images, progress))
-    meta = FlightMeta(
-        scenario=sc.name,
-        seed=seed,
-        duration_s=sc.duration_s,
-        gps_start=GpsTime(sc.gps_week, sc.gps_tow_s),
-        origin=origin,
-        vehicles=tuple(VehicleMeta(v.name, v.role, v.sensors, v.targets) for v in sc.vehicles),
-        generator=GeneratorMeta("coopnav-simulate", __version__),
-        relative=tuple(RelativeMeta(b, r) for b, r in sc.relative),
-        links=tuple(LinkMeta(a, b) for a, b in links),
-        images=bool(images),
-        truth={
-            "scenario_file": Path(sc.source).name,
-            "turns": {
-                v.name: (ctx.motions[v.name].turns.count if ctx.motions[v.name].turns else 0) for v in sc.vehicles
+    try:
+        w = FlightWriter(partial)
+        summary: dict = {"scenario": sc.name, "seed": seed, "duration_s": sc.duration_s, "out": str(out)}
+        for i, v in enumerate(sc.vehicles):
+            summary.update({f"{v.name}_{k}": val for k, val in _write_imu_and_truth(w, ctx, v, gen("imu", i)).items()})
+            _write_aux(w, ctx, v, {"mag": gen("mag", i), "baro": gen("baro", i), "ahrs": gen("ahrs", i)})
+            if ctx.motions[v.name].turns is not None:
+                summary[f"{v.name}_turns"] = ctx.motions[v.name].turns.count
+        ginfo = _gnss(w, ctx, gen("gnss"), gen("link"))
+        links = ginfo.pop("_links")
+        summary.update(ginfo)
+        summary.update(_cameras(w, ctx, {"camera": gen("camera"), "render": gen("render")}, images, progress))
+        meta = FlightMeta(
+            scenario=sc.name,
+            seed=seed,
+            duration_s=sc.duration_s,
+            gps_start=GpsTime(sc.gps_week, sc.gps_tow_s),
+            origin=origin,
+            vehicles=tuple(VehicleMeta(v.name, v.role, v.sensors, v.targets) for v in sc.vehicles),
+            generator=GeneratorMeta("coopnav-simulate", __version__),
+            relative=tuple(RelativeMeta(b, r) for b, r in sc.relative),
+            links=tuple(LinkMeta(a, b) for a, b in links),
+            images=bool(images),
+            truth={
+                "scenario_file": Path(sc.source).name,
+                "turns": {
+                    v.name: (ctx.motions[v.name].turns.count if ctx.motions[v.name].turns else 0) for v in sc.vehicles
+                },
+                "canyon": sc.canyon.raw() or None,
+                "link": {"drop_prob": sc.link.drop_prob, "latency_s": sc.link.latency_s},
             },
-            "canyon": sc.canyon.raw() or None,
-            "link": {"drop_prob": sc.link.drop_prob, "latency_s": sc.link.latency_s},
-        },
-    )
-    w.write_meta(meta)
+        )
+        w.write_meta(meta)
+    except BaseException:
+        # Nothing half-written survives a failure (the next run starts clean anyway).
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
     if out.exists():
         shutil.rmtree(out)
     os.replace(partial, out)

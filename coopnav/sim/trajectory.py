@@ -186,8 +186,11 @@ def turn_profile(turns: TurnSchedule | None, t: np.ndarray) -> tuple[np.ndarray,
 def attitude_from_thrust(f_n: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """Body attitude of a multirotor whose thrust produces the specific force ``f_n``.
 
-    The body −z axis is aligned with the specific force (the rotors push along −z_b); the
-    heading is the commanded yaw (the body x axis lies in the vertical plane of azimuth ``yaw``).
+    The body −z axis is aligned with the specific force (the rotors push along −z_b). The yaw
+    is imposed as in differential-flatness multirotor control (Mellinger & Kumar 2011): with the
+    horizontal heading vector ``x_c = (cos yaw, sin yaw, 0)``, ``y_b = z_b × x_c / |…|`` and
+    ``x_b = y_b × z_b``. The body y axis is therefore horizontal, and the 3-2-1 Euler yaw of the
+    result equals the commanded yaw only for zero roll (about 1° apart at 14° of tilt).
 
     Parameters
     ----------

@@ -3,7 +3,7 @@
 # with full sky coverage broadcasts its GNSS position over a data link. The son's camera, tilted
 # up 30 deg, looks at the father (son -> father LOS).
 name: canyon
-description: "Father/son: son below 45 m canyon walls (0-3 satellites), father above them"
+description: "Father/son: son below 53 m canyon walls (0-3 satellites), father above them"
 seed: 4004
 duration_s: 300.5
 origin: {lat_deg: 40.8330, lon_deg: 14.2400, h_m: 35.0}   # NED origin on the canyon floor
@@ -11,7 +11,7 @@ gps_start: {week: 2300, tow_s: 432000.0}
 
 # The canyon: a straight street of width_m between two walls of wall_height_m above the
 # ground (= the origin height), its axis along axis_azimuth_deg, centreline through the origin.
-canyon: {width_m: 20.0, wall_height_m: 45.0, axis_azimuth_deg: 0.0}
+canyon: {width_m: 20.0, wall_height_m: 53.0, axis_azimuth_deg: 0.0}
 
 vehicles:
   - name: son
@@ -26,7 +26,7 @@ vehicles:
            heading_tau_s: 40.0, tilt_sigma_deg: 0.9, tilt_tau_s: 15.0, noise_deg: 0.3}
     camera:
       rate_hz: 1.0
-      mount_rpy_deg: [0.0, 30.0, 0.0]
+      mount_rpy_deg: [0.0, 37.0, 0.0]
       misalignment_sigma_deg: 0.02
       time_offset_s: 0.001
       jitter_s: 0.0005
@@ -53,7 +53,7 @@ vehicles:
       to: son
       horizontal_range: {mean_m: 80.0, sigma_m: 18.0, knot_s: 40.0, min_m: 45.0, max_m: 130.0}
       azimuth: {mean_deg: 0.0, sigma_deg: 8.0, knot_s: 40.0}
-      down: {mean_m: -60.0, sigma_m: 3.0, knot_s: 30.0}   # 60 m above the floor, 15 m above the walls
+      down: {mean_m: -75.0, sigma_m: 3.0, knot_s: 30.0}   # 75 m above the floor, 22 m above the walls
       jitter_sigma_m: [0.1, 0.1, 0.05]
       jitter_knot_s: 1.5
       yaw: {mode: random, sigma_deg: 30.0, knot_s: 60.0}

@@ -6,7 +6,7 @@ description: "Paper flight test 1: chief + one deputy, range 84 +/- 17 m, six 36
 seed: 1001
 duration_s: 398.5
 origin: {lat_deg: 40.8520, lon_deg: 14.2681, h_m: 120.0}
-gps_start: {week: 2300, tow_s: 388800.0}
+gps_start: {week: 2300, tow_s: 370800.0}
 
 vehicles:
   - name: chief
@@ -16,8 +16,8 @@ vehicles:
     gnss_antenna_b: [0.0, 0.0, -0.10]
     imu: {rate_hz: 100}
     mag: {heading_error_deg: 4.0}
-    ahrs: {heading_bias_deg: 17.0, heading_bias_sigma_deg: 3.0, heading_sigma_deg: 9.0,
-           heading_tau_s: 40.0, tilt_sigma_deg: 0.9, tilt_tau_s: 15.0, noise_deg: 0.35}
+    ahrs: {heading_bias_deg: 17.0, heading_bias_sigma_deg: 3.0, heading_sigma_deg: 13.0,
+           heading_tau_s: 60.0, tilt_sigma_deg: 0.9, tilt_tau_s: 15.0, noise_deg: 0.35}
     camera:
       rate_hz: 1.0
       mount_rpy_deg: [0.0, 0.0, 0.0]

@@ -7,7 +7,7 @@ description: "Paper flight test 2: chief + one deputy, range 106 +/- 20 m, seven
 seed: 2002
 duration_s: 361.5
 origin: {lat_deg: 40.8520, lon_deg: 14.2681, h_m: 120.0}
-gps_start: {week: 2300, tow_s: 388800.0}
+gps_start: {week: 2300, tow_s: 370800.0}
 
 vehicles:
   - name: chief
@@ -17,8 +17,8 @@ vehicles:
     gnss_antenna_b: [0.0, 0.0, -0.10]
     imu: {rate_hz: 100}
     mag: {heading_error_deg: 4.0}
-    ahrs: {heading_bias_deg: 17.0, heading_bias_sigma_deg: 3.0, heading_sigma_deg: 9.0,
-           heading_tau_s: 40.0, tilt_sigma_deg: 2.6, tilt_tau_s: 10.0, noise_deg: 0.35}
+    ahrs: {heading_bias_deg: 19.0, heading_bias_sigma_deg: 3.0, heading_sigma_deg: 18.0,
+           heading_tau_s: 80.0, tilt_sigma_deg: 2.6, tilt_tau_s: 10.0, noise_deg: 0.35}
     camera:
       rate_hz: 1.0
       mount_rpy_deg: [0.0, 0.0, 0.0]
@@ -38,7 +38,7 @@ vehicles:
       yaw:
         mode: track
         target: deputy1
-        wander_sigma_deg: 1.4
+        wander_sigma_deg: 1.55
         wander_knot_s: 1.2
         turns: {count: 7, duration_s: 9.6, first_s: 25.0, end_margin_s: 15.0}
 

@@ -6,7 +6,7 @@ description: "Paper flight test 3: chief + one deputy, range 120 +/- 20 m, three
 seed: 3003
 duration_s: 381.5
 origin: {lat_deg: 40.8520, lon_deg: 14.2681, h_m: 120.0}
-gps_start: {week: 2300, tow_s: 388800.0}
+gps_start: {week: 2300, tow_s: 370800.0}
 
 vehicles:
   - name: chief
@@ -16,8 +16,8 @@ vehicles:
     gnss_antenna_b: [0.0, 0.0, -0.10]
     imu: {rate_hz: 100}
     mag: {heading_error_deg: 4.0}
-    ahrs: {heading_bias_deg: 17.0, heading_bias_sigma_deg: 3.0, heading_sigma_deg: 9.0,
-           heading_tau_s: 40.0, tilt_sigma_deg: 0.55, tilt_tau_s: 15.0, noise_deg: 0.35}
+    ahrs: {heading_bias_deg: 14.0, heading_bias_sigma_deg: 3.0, heading_sigma_deg: 15.0,
+           heading_tau_s: 66.0, tilt_sigma_deg: 0.55, tilt_tau_s: 15.0, noise_deg: 0.35}
     camera:
       rate_hz: 1.0
       mount_rpy_deg: [0.0, 0.0, 0.0]
@@ -32,7 +32,7 @@ vehicles:
       center_n: [0.0, 0.0, -35.0]
       wander_sigma_m: [25.0, 25.0, 3.0]
       wander_knot_s: 30.0
-      jitter_sigma_m: [0.05, 0.05, 0.03]
+      jitter_sigma_m: [0.054, 0.054, 0.032]
       jitter_knot_s: 1.0
       yaw:
         mode: track

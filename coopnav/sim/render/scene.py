@@ -14,11 +14,17 @@ Model (radiance in scene units, DESIGN-free decisions documented here):
   noise, thresholded to ``cloud_cover``; distance-faded into the horizon haze; the pattern drifts
   with the wind. When the sun is behind a cloud the direct sunlight on the ground and the target
   drops (global cloud shadow).
-- **Terrain**: a ground plane textured with fields, forest patches and fine vegetation noise at
-  two scales (0.5 m and 4 m per texel, blended by distance); a ragged tree line at
-  ``tree_distance_m``; a distant mountain ridge. Ray/terrain hits are ordered by distance.
-  Aerial perspective blends every terrain radiance towards the horizon air light with the
+- **Terrain**: a ground plane textured with fields (crop rows), forest patches and fine
+  vegetation noise; two tiles (0.5 m and 4 m per texel) and pre-filtered copies form a mip
+  chain read through one atlas, the level chosen per pixel by its ground footprint (grazing
+  distant ground is filtered, not aliased); a tree line of rounded crowns at
+  ``tree_distance_m``; a distant ridge. Ray/terrain hits are ordered by distance; the skyline
+  is antialiased analytically (signed distance to it over its local slope). Aerial
+  perspective blends every terrain radiance towards the horizon air light with the
   transmission ``exp(-d / visibility)``.
+- **Resolution**: the smooth parts (sky, sun, clouds, wisps) are evaluated on a 1/4-resolution
+  ray grid, the terrain on a 1/2-resolution grid (only rays near or below the skyline), and
+  both are upsampled bilinearly; the target is rendered separately at full detail.
 - **Wisps**: semi-transparent, horizontally stretched cloud wisps in a band of elevations around
   the horizon, at a fixed distance ``wisp_range_m`` from the camera, drifting in azimuth; a target
   farther away than the wisps is partly hidden by them.
@@ -325,6 +331,31 @@ class Scene:
             (None, 0.0),
         )
         self.ground_mean = far.reshape(-1, self.C).mean(axis=0).astype(np.float32)
+        self._build_ground_atlas()
+
+    def _build_ground_atlas(self) -> None:
+        """Pack the mip levels side by side into one texture, each tile padded by one wrapped
+        texel, so every pixel needs exactly two bilinear look-ups (its two adjacent levels)."""
+        tiles, scale, size, ox = [], [], [], []
+        x = 0
+        for tex, texel in self.ground_levels:
+            if tex is None:  # the mean albedo: a small constant tile
+                tex = np.broadcast_to(self.ground_mean, (4, 4, self.C)).astype(np.float32)
+                texel = 0.0
+            n = tex.shape[0]
+            tiles.append(np.pad(tex, ((1, 1), (1, 1), (0, 0)), mode="wrap"))
+            scale.append(0.0 if texel == 0.0 else 1.0 / texel)
+            size.append(float(n))
+            ox.append(float(x + 1))
+            x += n + 2
+        rows = max(t.shape[0] for t in tiles)
+        atlas = np.zeros((rows, x, self.C), np.float32)
+        x = 0
+        for t in tiles:
+            atlas[: t.shape[0], x : x + t.shape[1]] = t
+            x += t.shape[1]
+        self._atlas = atlas
+        self._atlas_tab = np.array([scale, size, ox], np.float32)  # (3, levels)
         colours, _, forest_rgb, _ = _PALETTES[self.cfg.terrain_type]
         self.tree_albedo = self._col(np.asarray(forest_rgb) * 0.9 * self.cfg.terrain_brightness)
         mtn = np.asarray(forest_rgb) * 0.6 + np.asarray(colours[0]) * 0.4
@@ -386,6 +417,9 @@ class Scene:
             self._sky_top = top.astype(np.float32)
             # d tan(skyline) / d azimuth, clamped: crown flanks are near-vertical.
             self._sky_slope = np.clip(np.abs(slope), 0.0, 30.0).astype(np.float32)
+            self._sky_tab = np.ascontiguousarray(np.stack(
+                [self._sky_tan_t, self._D_t32, self._sky_tan_m, self._D_m32, self._sky_top,
+                 self._sky_slope]))
             self._skyline_h = h
         return self._skyline_max
 
@@ -492,27 +526,24 @@ class Scene:
         """Ground albedo (n, C) at NED points (gy = north, gx = east), footprint ``fp`` (m).
 
         Mip blend over the texture levels by footprint, so distant ground is filtered rather
-        than aliased (grazing rays sweep many texels per pixel). Each level is looked up only
-        where its weight is non-zero.
+        than aliased (grazing rays sweep many texels per pixel): each pixel interpolates
+        between the two levels bracketing its footprint, read from the level atlas.
         """
         f32 = np.float32
-        lvl = np.interp(np.log2(np.maximum(fp, 1e-3) * (1.0 / _GROUND_NEAR_M)), _MIP_NODES,
-                        np.arange(len(_MIP_NODES))).astype(f32)
-        n = gx.size
-        out = np.zeros((n, self.C), f32)
-        for k, (tex, texel) in enumerate(self.ground_levels):
-            w = np.maximum(f32(1.0) - np.abs(lvl - f32(k)), f32(0.0))
-            sel = np.flatnonzero(w)
-            if sel.size == 0:
-                continue
-            if tex is None:
-                out[sel] += w[sel, None] * self.ground_mean
-                continue
-            inv = f32(1.0 / texel)
-            if sel.size > 0.6 * n:
-                out += w[:, None] * _lookup(tex, gx * inv, gy * inv)
-            else:
-                out[sel] += w[sel, None] * _lookup(tex, gx[sel] * inv, gy[sel] * inv)
+        last = len(self.ground_levels) - 1
+        lvl = np.interp(np.log2(np.maximum(fp, f32(1e-3)) * f32(1.0 / _GROUND_NEAR_M)),
+                        _MIP_NODES, np.arange(len(_MIP_NODES), dtype=float)).astype(f32)
+        i0 = np.minimum(lvl.astype(np.int32), last - 1)
+        frac = (lvl - i0)[:, None]
+        out = None
+        for i in (i0, i0 + 1):
+            sc, sz, ox = np.take(self._atlas_tab, i, axis=1)
+            x = gx * sc
+            y = gy * sc
+            x = x - np.floor(x / sz) * sz + ox  # wrap inside the tile, then into the atlas
+            y = y - np.floor(y / sz) * sz + f32(1.0)
+            a = _lookup(self._atlas, x, y, border=cv2.BORDER_CONSTANT)
+            out = a if out is None else out + (a - out) * frac
         return out
 
     def background(
@@ -577,11 +608,9 @@ class Scene:
             az = np.arctan2(dEc, dNc) * f32(_N_AZ / (2 * np.pi))
             # Nearest azimuth bin: a bin (0.088°) is finer than a sharp-grid pixel.
             ib = (az + f32(_N_AZ + 0.5)).astype(np.int32) & (_N_AZ - 1)
-            tan_t, D_t = self._sky_tan_t[ib], self._D_t32[ib]
-            tan_m, D_m = self._sky_tan_m[ib], self._D_m32[ib]
+            tan_t, D_t, tan_m, D_m, top, slope = np.take(self._sky_tab, ib, axis=1)
             # The skyline is the highest of tree tops, ridge and the (flat-earth) horizon; a ray
             # below it hits the terrain. Which feature: the nearest one the ray reaches.
-            top, slope = self._sky_top[ib], self._sky_slope[ib]
             f = top - te
             ground = te < 0
             r_g = np.where(ground, f32(h) / np.maximum(-te, f32(1e-6)), f32(1e9))
