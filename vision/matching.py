@@ -31,9 +31,13 @@ peak is ``-Σ∇T∇Tᵀ/‖T̃‖²`` and its height gives the noise-to-signal 
 
 with ``k`` calibrated once on synthetic frames with known white noise (see
 ``tests/vision/test_matching.py``, which checks that the normalised squared error averages 2)
-and ``floor`` (default 0.05 px) covering the residual bias of the sub-pixel interpolation and
-of background gradients (measured 0.01–0.04 px). ``γmax`` in the ratio is the height of the
-fitted surface at the sub-pixel peak, not the integer sample, whose loss is only sampling.
+and ``floor`` (default 0.01 px) keeping it positive definite. ``γmax`` in the ratio is the
+height of the fitted surface at the sub-pixel peak, not the integer sample, whose loss is only
+sampling. A residual that is not white (clutter, a background gradient under the template, a
+changed appearance) moves the peak more than white noise of the same power would;
+:func:`residual_inflation` measures that from the residual's autocorrelation and scales the
+covariance up (1 for white noise). With it the normalised squared error stays ≈ 2 also on a
+40-grey-level background gradient, where the bias (0.02–0.04 px) dominates at low noise.
 
 Measured sub-pixel accuracy on noise-free synthetic targets (5×3.5 to 15×10 px, random
 sub-pixel positions): 0.01–0.03 px RMS with ``'gaussian'``, 0.01–0.05 px with
@@ -54,8 +58,10 @@ __all__ = [
     "SUBPIXEL_METHODS",
     "TM_COV_SCALE",
     "match_candidates",
+    "hat_response",
     "match_template",
     "ncc_covariance",
+    "residual_inflation",
     "subpixel_peak",
     "template_center",
 ]
@@ -216,7 +222,7 @@ def ncc_covariance(
     n_pixels: int,
     extra_var: np.ndarray | None = None,
     scale: float = TM_COV_SCALE,
-    floor_px: float = 0.05,
+    floor_px: float = 0.01,
 ) -> np.ndarray:
     """Pixel covariance of an NCC peak (module docstring for the derivation).
 
@@ -267,6 +273,65 @@ def ncc_covariance(
     return cov
 
 
+_LAGS = tuple((dy, dx) for dy in range(0, 3) for dx in range(-2, 3) if (dy, dx) > (0, 0))
+
+
+def residual_inflation(patch: np.ndarray, template: np.ndarray) -> float:
+    """Variance inflation for a spatially correlated match residual (≥ 1).
+
+    The covariance of :func:`ncc_covariance` assumes the residual ``r = Ĩ − a·T̃ − b·∇T̃`` (image
+    patch minus the scaled, slightly shifted template, all zero-mean) is white. Clutter, a changed background inside
+    the template or a slightly different target appearance make it correlated. The shift
+    estimate is ``δ ≈ (a G)⁻¹ Σ ∇T r`` with ``G = Σ ∇T∇Tᵀ``, so its covariance is the sandwich
+    ``G⁻¹ [Σ_d C_r(d) A(d)] G⁻¹ / a²`` with ``C_r(d)`` the residual's autocovariance at lag
+    ``d`` and ``A(d) = Σ ∇T(x)∇T(x+d)ᵀ``; for a white residual it reduces to
+    ``C_r(0) G⁻¹ / a²``. The ratio of the two traces, over lags up to 2 px, is returned
+    (clipped to [1, 25]); it is ~1 on white noise, so the white-noise calibration is kept.
+
+    Parameters
+    ----------
+    patch : ndarray, shape (h, w)
+        Image pixels under the template at the peak.
+    template : ndarray, shape (h, w)
+
+    Returns
+    -------
+    float
+    """
+    if patch.shape != template.shape or min(patch.shape) < 5:
+        return 1.0
+    P = patch.astype(np.float64)
+    T = template.astype(np.float64)
+    P = P - P.mean()
+    T = T - T.mean()
+    if float((T * T).sum()) <= 0:
+        return 1.0
+    gy, gx = np.gradient(T)
+    # Residual after the template *and* a small shift of it (its gradients) are fitted: the
+    # sub-pixel offset of the integer peak is signal, not residual.
+    B = np.stack([T.ravel(), gx.ravel(), gy.ravel()], axis=1)
+    coef, *_ = np.linalg.lstsq(B, P.ravel(), rcond=None)
+    r = (P.ravel() - B @ coef).reshape(P.shape)
+    G = np.array([[(gx * gx).sum(), (gx * gy).sum()], [(gx * gy).sum(), (gy * gy).sum()]])
+    c0 = float((r * r).mean())
+    # No residual to speak of (round-off only): nothing to inflate.
+    if c0 <= 1e-10 * float((T * T).mean()) or np.linalg.det(G) <= 0:
+        return 1.0
+    S = c0 * G
+    h, w = T.shape
+    for dy, dx in _LAGS:
+        ys, yd = slice(0, h - dy), slice(dy, h)
+        xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
+        c = float((r[ys, xs] * r[yd, xd]).sum()) / r.size
+        ax, ay = gx[ys, xs], gy[ys, xs]
+        bx, by = gx[yd, xd], gy[yd, xd]
+        A = np.array([[(ax * bx).sum(), (ax * by).sum()], [(ay * bx).sum(), (ay * by).sum()]])
+        S += c * (A + A.T)  # lag d and -d together
+    Gi = np.linalg.inv(G)
+    ratio = float(np.trace(Gi @ S @ Gi) / (c0 * np.trace(Gi)))
+    return float(np.clip(ratio, 1.0, 25.0))
+
+
 @dataclass(frozen=True)
 class _ScoreMap:
     """NCC scores of one search, with the geometry to map them back to image pixels."""
@@ -283,9 +348,80 @@ class _ScoreMap:
     cu: float  # template centre offset
     cv: float
     n_pix: int  # template pixels
+    crop: np.ndarray  # the image pixels read (float32)
+    tpl: np.ndarray  # the template (float32)
 
 
-def _score_map(image, template, center_bounds, valid_mask, exclude):
+def hat_response(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str) -> np.ndarray:
+    """Local-contrast image for background-invariant matching (``prefilter='hat'``).
+
+    ``'dark'``: bottom-hat ``closing − I`` (a dark target becomes a positive blob on ~0),
+    ``'bright'``: top-hat ``I − opening``. Rectangular all-ones element of ``ksize_wh`` px,
+    replicated border. (No "either sign" variant: with an element as large as a small
+    template, bottom-hat + top-hat = closing − opening is nearly constant over it; a target of
+    unclear polarity is matched in grey levels instead.)
+    """
+    p = patch if patch.dtype == np.float32 else patch.astype(np.float32)
+    se = cv2.getStructuringElement(cv2.MORPH_RECT, (int(ksize_wh[0]), int(ksize_wh[1])))
+    if polarity == "dark":
+        return cv2.morphologyEx(p, cv2.MORPH_BLACKHAT, se, borderType=cv2.BORDER_REPLICATE)
+    if polarity == "bright":
+        return cv2.morphologyEx(p, cv2.MORPH_TOPHAT, se, borderType=cv2.BORDER_REPLICATE)
+    raise ValueError(f"polarity: {polarity!r} must be 'dark' or 'bright'")
+
+
+_GATE_PEAKS = 48
+
+
+def _grey_gate(R: np.ndarray, crop: np.ndarray, tpl: np.ndarray, raw_min: float,
+               exhaustive: bool = False) -> np.ndarray:
+    """Apply the grey-level gate to a local-contrast score map (``raw_min``).
+
+    A position whose grey-level NCC is below ``raw_min`` keeps the lower of its two scores
+    (below the gate, so below any sensible threshold: a search where nothing passes reports
+    "below threshold" with a meaningful γmax rather than no score). Only the best peaks
+    decide the outcome, so the grey-level NCC is computed position by position, best local-
+    contrast score first, until one passes (the result is then the same as gating the whole
+    map: every position that scores higher has been checked); after ``_GATE_PEAKS``
+    rejections the whole grey-level map is computed instead. This saves the second full
+    correlation of a stripe search, whose best position usually passes; the peak and the
+    3×3 neighbourhood of its sub-pixel fit are those of the fully gated map. ``exhaustive``
+    gates every position (several peaks are wanted: :func:`match_candidates`).
+    """
+    R = np.array(R, copy=True)
+    work = np.where(np.isfinite(R), R, -np.inf).astype(np.float32)
+    th, tw = tpl.shape
+    for _ in range(0 if exhaustive else _GATE_PEAKS):
+        k = int(np.argmax(work))
+        y, x = divmod(k, work.shape[1])
+        if not np.isfinite(work[y, x]):
+            return R
+        raw = float(cv2.matchTemplate(crop[y: y + th, x: x + tw], tpl,
+                                      cv2.TM_CCOEFF_NORMED)[0, 0])
+        if not np.isfinite(raw) or raw > 1.0 + 1e-4:
+            raw = -1.0
+        if raw >= raw_min:
+            # Gate the sub-pixel fit's neighbourhood too, so that the peak and its fit are
+            # exactly those of the fully gated map.
+            for yy in range(max(y - 1, 0), min(y + 2, R.shape[0])):
+                for xx in range(max(x - 1, 0), min(x + 2, R.shape[1])):
+                    if (yy, xx) != (y, x) and np.isfinite(R[yy, xx]):
+                        r = float(cv2.matchTemplate(crop[yy: yy + th, xx: xx + tw], tpl,
+                                                    cv2.TM_CCOEFF_NORMED)[0, 0])
+                        if not (np.isfinite(r) and r <= 1.0 + 1e-4):
+                            r = -1.0
+                        if r < raw_min:
+                            R[yy, xx] = min(float(R[yy, xx]), r)
+            return R
+        R[y, x] = min(float(R[y, x]), raw)
+        work[y, x] = -np.inf
+    Rr = cv2.matchTemplate(crop, tpl, cv2.TM_CCOEFF_NORMED)
+    Rr = np.where(np.isfinite(Rr), Rr, np.float32(-1.0))
+    return np.where(Rr >= raw_min, R, np.minimum(R, Rr))
+
+
+def _score_map(image, template, center_bounds, valid_mask, exclude, hat=None, raw_min=None,
+               exhaustive_gate=False):
     """Compute the score map of a search, or return a failure reason."""
     if image.ndim != 2 or template.ndim != 2:
         raise ValueError("image and template must be 2-D grey arrays")
@@ -321,9 +457,25 @@ def _score_map(image, template, center_bounds, valid_mask, exclude):
     crop = image[ya : yb + th, xa : xb + tw]
     if crop.dtype != np.float32:
         crop = crop.astype(np.float32)
+    if hat is not None:
+        # Match local contrast instead of intensity: filter a crop padded by one structuring
+        # element (so the filter is exact up to the crop's edge), template on its own.
+        (kw, kh), pol = hat
+        f_x0, f_y0 = max(xa - kw, 0), max(ya - kh, 0)
+        f_x1, f_y1 = min(xb + tw + kw, W), min(yb + th + kh, H)
+        F = hat_response(image[f_y0:f_y1, f_x0:f_x1], (kw, kh), pol)
+        raw_crop, raw_tpl = crop, tpl
+        crop = F[ya - f_y0 : ya - f_y0 + crop.shape[0], xa - f_x0 : xa - f_x0 + crop.shape[1]]
+        tpl = hat_response(tpl, (kw, kh), pol)
+        if float(tpl.std()) < 1e-6:
+            return "flat_template"
     R = cv2.matchTemplate(crop, tpl, cv2.TM_CCOEFF_NORMED)
     # Flat image patches make the NCC 0/0; OpenCV may return large or non-finite values there.
     R = np.where(np.isfinite(R) & (R <= 1.0 + 1e-4), R, np.float32(np.nan))
+    if hat is not None and raw_min is not None:
+        # Intensity gate: contrast blobs of the right shape whose grey-level pattern does not
+        # resemble the template at all (inverted or unrelated, NCC below raw_min) are clutter.
+        R = _grey_gate(R, raw_crop, raw_tpl, float(raw_min), exhaustive_gate)
     if valid_mask is not None:
         vm = valid_mask[ya : yb + th, xa : xb + tw]
         if not vm.all():
@@ -340,11 +492,11 @@ def _score_map(image, template, center_bounds, valid_mask, exclude):
             if near.any():
                 R = np.where(near, np.float32(np.nan), R)
     return _ScoreMap(R, xa, ya, y_lo - ya, x_lo - xa, y_hi - y_lo + 1, x_hi - x_lo + 1,
-                     x_max_img, y_max_img, cu, cv_, th * tw)
+                     x_max_img, y_max_img, cu, cv_, th * tw, crop, tpl)
 
 
 def _peak_at(sm: _ScoreMap, ry: int, rx: int, subpixel: str, cov_scale: float,
-             cov_floor_px: float) -> MatchResult:
+             cov_floor_px: float, cov_min_score: float = -np.inf) -> MatchResult:
     """Refine the score-map position (ry, rx) into a MatchResult."""
     R = sm.R
     z = np.full((3, 3), np.nan)
@@ -358,7 +510,13 @@ def _peak_at(sm: _ScoreMap, ry: int, rx: int, subpixel: str, cov_scale: float,
     uv = (uv_int[0] + du, uv_int[1] + dv)
     # The noise-to-signal ratio is read at the interpolated peak height: the integer sample
     # is lower by the sampling loss, which is not noise.
-    cov = ncc_covariance(z_peak, hess, sm.n_pix, extra, cov_scale, cov_floor_px)
+    th, tw = sm.tpl.shape
+    if not float(R[ry, rx]) > cov_min_score:
+        # The caller will reject this peak: skip the covariance (NaN), the costly part.
+        cov = np.full((2, 2), np.nan)
+    else:
+        eta = residual_inflation(sm.crop[ry : ry + th, rx : rx + tw], sm.tpl)
+        cov = ncc_covariance(z_peak, hess, sm.n_pix, extra, cov_scale * eta, cov_floor_px)
     return MatchResult(True, float(R[ry, rx]), uv, uv_int, cov, hess, bool(at_border),
                        sm.nr * sm.nc, None)
 
@@ -370,8 +528,11 @@ def match_template(
     valid_mask: np.ndarray | None = None,
     subpixel: str = "gaussian",
     cov_scale: float = TM_COV_SCALE,
-    cov_floor_px: float = 0.05,
+    cov_floor_px: float = 0.01,
     exclude: tuple[tuple[float, float, float], ...] = (),
+    hat: tuple[tuple[int, int], str] | None = None,
+    raw_min: float | None = None,
+    cov_min_score: float = -np.inf,
 ) -> MatchResult:
     """Maximum of the zero-mean NCC (``cv2.TM_CCOEFF_NORMED``) over a search region.
 
@@ -392,6 +553,14 @@ def match_template(
     exclude : sequence of (u, v, radius)
         Template-centre positions within ``radius`` px of ``(u, v)`` are not searched (pixels
         already claimed by another target in this frame).
+    hat : ((kw, kh), polarity), optional
+        Match the local-contrast images (:func:`hat_response`) of image and template instead
+        of their intensities (module docstring); None: intensities (the paper's eqs. 3, 5).
+    raw_min : float, optional
+        With ``hat``: positions whose *intensity* NCC is below this are not candidates.
+    cov_min_score : float
+        The covariance is computed only when γmax exceeds this (the caller's threshold);
+        otherwise ``cov_uv`` is NaN. Default: always.
 
     Returns
     -------
@@ -399,7 +568,7 @@ def match_template(
     """
     if subpixel not in SUBPIXEL_METHODS:
         raise ValueError(f"subpixel: {subpixel!r} not in {SUBPIXEL_METHODS}")
-    sm = _score_map(image, template, center_bounds, valid_mask, exclude)
+    sm = _score_map(image, template, center_bounds, valid_mask, exclude, hat, raw_min)
     if isinstance(sm, str):
         return _fail(sm)
     core = sm.R[sm.r0 : sm.r0 + sm.nr, sm.c0 : sm.c0 + sm.nc]
@@ -407,7 +576,8 @@ def match_template(
         return _fail("masked" if (valid_mask is not None or exclude) else "no_finite_score",
                      int(core.size))
     iy, ix = divmod(int(np.nanargmax(core)), core.shape[1])
-    return _peak_at(sm, iy + sm.r0, ix + sm.c0, subpixel, cov_scale, cov_floor_px)
+    return _peak_at(sm, iy + sm.r0, ix + sm.c0, subpixel, cov_scale, cov_floor_px,
+                    cov_min_score)
 
 
 def match_candidates(
@@ -420,14 +590,17 @@ def match_candidates(
     suppress_px: float | None = None,
     subpixel: str = "gaussian",
     cov_scale: float = TM_COV_SCALE,
-    cov_floor_px: float = 0.05,
+    cov_floor_px: float = 0.01,
     exclude: tuple[tuple[float, float, float], ...] = (),
+    hat: tuple[tuple[int, int], str] | None = None,
+    raw_min: float | None = None,
 ) -> tuple[MatchResult, list[MatchResult]]:
     """The best match and up to ``max_candidates`` distinct peaks above ``min_score``.
 
     Peaks are taken in decreasing score; after each one the positions within ``suppress_px``
     (default: the template's larger side) are suppressed, so each candidate is a different
-    object. Used to associate several similar targets in one detection stripe.
+    object. Used to associate several similar targets in one detection stripe. ``hat`` and
+    ``raw_min`` as in :func:`match_template`.
 
     Returns
     -------
@@ -438,7 +611,7 @@ def match_candidates(
     """
     if subpixel not in SUBPIXEL_METHODS:
         raise ValueError(f"subpixel: {subpixel!r} not in {SUBPIXEL_METHODS}")
-    sm = _score_map(image, template, center_bounds, valid_mask, exclude)
+    sm = _score_map(image, template, center_bounds, valid_mask, exclude, hat, raw_min, True)
     if isinstance(sm, str):
         return _fail(sm), []
     core = sm.R[sm.r0 : sm.r0 + sm.nr, sm.c0 : sm.c0 + sm.nc].copy()

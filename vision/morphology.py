@@ -21,6 +21,10 @@ Steps (paper, with our choices in brackets):
    ``merge_px`` (distance transform of the background) are merged into one candidate, then
    ``cv2.connectedComponentsWithStats`` separates candidates; candidates smaller than the
    minimum size (or larger than a maximum: a horizon edge, a building) are discarded.
+   [Beyond the paper: with ``min_snr`` a candidate also needs its strongest response at
+   ``min_snr`` σ above the background. On the simulated flights every wrong single
+   candidate (clutter taken for the target when the target itself stayed below the
+   threshold) peaked below 13.5 σ, 95 % of the right ones above 11 σ.]
 4. Exactly one candidate → its centroid [intensity-weighted by the filter response above the
    background level, sub-pixel] is the target position; none → ``'mf_none'``; several →
    ``'mf_ambiguous'``.
@@ -193,6 +197,32 @@ def template_polarity(
     return "both"
 
 
+def _correlation_inflation(F: np.ndarray, background: np.ndarray) -> float:
+    """Variance inflation of a weighted centroid for a spatially correlated background.
+
+    The centroid covariance assumes independent noise on every filtered pixel. Clutter left by
+    the hat filter is correlated over several pixels, and a centroid's linear weights add it
+    up coherently. With lag-1 autocorrelations ρ_u, ρ_v of the filtered background, a
+    separable AR(1) field inflates the variance of such sums by
+    ``(1+ρ_u)/(1−ρ_u) · (1+ρ_v)/(1−ρ_v)`` (1 for white noise); clipped to [1, 25].
+    """
+    Z = np.where(background, F, 0.0).astype(np.float64)
+    m = background.astype(np.float64)
+    var = float((Z * Z).sum())
+    if var <= 0 or Z.shape[0] < 3 or Z.shape[1] < 3:
+        return 1.0
+    mu_n = m[:, 1:] * m[:, :-1]
+    mv_n = m[1:, :] * m[:-1, :]
+    n0 = float(m.sum())
+    if mu_n.sum() < 10 or mv_n.sum() < 10:
+        return 1.0
+    rho_u = float((Z[:, 1:] * Z[:, :-1]).sum()) / var * n0 / float(mu_n.sum())
+    rho_v = float((Z[1:, :] * Z[:-1, :]).sum()) / var * n0 / float(mv_n.sum())
+    rho_u, rho_v = (float(np.clip(r, 0.0, 0.9)) for r in (rho_u, rho_v))
+    f = (1 + rho_u) / (1 - rho_u) * (1 + rho_v) / (1 - rho_v)
+    return float(np.clip(f, 1.0, 25.0))
+
+
 def _stats(values: np.ndarray, stats: str, sigma_floor: float) -> tuple[float, float]:
     if stats == "robust":
         mu = float(np.median(values))
@@ -223,6 +253,7 @@ def morphological_detect(
     cov_scale: float = MF_COV_SCALE,
     cov_floor_px: float = 0.07,
     exclude: tuple[tuple[float, float, float], ...] = (),
+    min_snr: float = 0.0,
 ) -> BlobResult:
     """Search one target by morphological filtering inside a window.
 
@@ -256,6 +287,10 @@ def morphological_detect(
     exclude : sequence of (u, v, radius)
         Candidates whose centroid lies within ``radius`` px of ``(u, v)`` are ignored (another
         target claimed them in this frame).
+    min_snr : float
+        A candidate's strongest response must exceed ``μ + min_snr·σ`` (beyond eq. 6, which
+        only thresholds single pixels at ``n_BH σ``): a blob that barely clears the per-pixel
+        threshold is clutter or noise more often than a target (module docstring). 0: off.
 
     Returns
     -------
@@ -340,9 +375,14 @@ def morphological_detect(
     yy, xx = np.indices(labels.shape)
     wx = np.bincount(lab_flat, weights=(wmap * xx).ravel(), minlength=n_lab)
     wy = np.bincount(lab_flat, weights=(wmap * yy).ravel(), minlength=n_lab)
+    if min_snr > 0:
+        peaks = np.zeros(n_lab)
+        np.maximum.at(peaks, labels[fg], F[fg])
     cands = []
     for lab in range(1, n_lab):
         if not (min_area <= counts[lab] <= max_area) or wsum[lab] <= 0:
+            continue
+        if min_snr > 0 and (peaks[lab] - mu) / sigma < min_snr:
             continue
         cu_l = wx[lab] / wsum[lab] + a_u0
         cv_l = wy[lab] / wsum[lab] + a_v0
@@ -388,14 +428,12 @@ def morphological_detect(
     sn = noise_sigma(raw)
     if not np.isfinite(sn) or sn <= 0:
         sn = sigma_floor
-    import os
-    _m = os.environ.get("MFSIG", "raw")
-    if _m == "bh":
-        sn = sigma
-    elif _m == "max":
-        sn = max(sn, sigma)
-    cov = cov_scale * sn * sn * M + (cov_floor_px**2) * np.eye(2)
+    # The weights are the filtered image: its background spread (σ_BH) includes clutter
+    # residues the white-noise estimate of the raw image does not see.
+    sn = max(sn, sigma)
     sel = labels == lab
+    eta = _correlation_inflation(F - mu, ~(labels > 0))
+    cov = cov_scale * eta * sn * sn * M + (cov_floor_px**2) * np.eye(2)
     peak = float(F[sel].max())
     return BlobResult(True, (float(cu_l), float(cv_l)), cov, 1, pol_used, int(counts[lab]),
                       float((peak - mu) / sigma), float(thr), None)

@@ -18,16 +18,18 @@ from typing import Any
 from vision.matching import SUBPIXEL_METHODS, TM_COV_SCALE
 from vision.morphology import MF_COV_SCALE, POLARITIES
 
-__all__ = ["RECENTER_METHODS", "BH_STATS", "TrackerParams"]
+__all__ = ["RECENTER_METHODS", "BH_STATS", "TM_PREFILTERS", "TrackerParams"]
 
 RECENTER_METHODS = ("harris", "centroid", "none")
 BH_STATS = ("robust", "plain")
+TM_PREFILTERS = ("hat", "none")
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "polarity": tuple(p for p in POLARITIES),
     "subpixel": SUBPIXEL_METHODS,
     "recenter": RECENTER_METHODS,
     "bh_stats": BH_STATS,
+    "tm_prefilter": TM_PREFILTERS,
 }
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
@@ -84,6 +86,33 @@ class TrackerParams:
         Candidate size limits relative to the expected target area ``w·h``.
     bh_sigma_floor : float
         Lower bound on σ_BH, grey levels.
+    mf_min_snr : float
+        A candidate's peak response must be at least this many σ_BH above μ_BH (beyond the
+        paper; :mod:`vision.morphology`); 0 disables it.
+
+    Template matching input (beyond the paper)
+    ------------------------------------------
+    tm_prefilter : {'hat', 'none'}
+        What the NCC of eqs. (3) and (5) correlates. ``'none'``: grey levels, the paper's
+        literal reading. ``'hat'`` (default): the local-contrast images of frame and template
+        — bottom-hat for a dark target, top-hat for a bright one, grey levels when the
+        polarity is unclear (``polarity``, from the template when ``'auto'``), with the morphological
+        filter's range-scaled element (``se_scale``). A target of a few pixels is matched
+        with a template that is mostly background; a horizon, a cloud edge or a terrain
+        level behind the target then changes γ more than the target does (measured on the
+        simulated flights: the database template scores a median 0.58 at the true position
+        in grey levels, 0.86 in local contrast; frame-to-frame templates 0.94 vs 0.96).
+        The thresholds keep their meaning (a normalised correlation in [−1, 1]).
+    tm_raw_min : float
+        With ``'hat'``, in the wide searches (detection stripe, TM-outside): a position is a
+        candidate only if its grey-level NCC is at least this (a rejected position keeps
+        the lower of its two scores). Contrast blobs of the target's size and shape whose
+        grey-level pattern does not resemble the template (dark skyline or terrain clutter:
+        grey-level NCC near zero or negative) are rejected. Not applied inside the tracking
+        window, where a template cut from the image carries a background that may have
+        changed. 0.5: on the simulated flights no false stripe peak above 0.86 passed it,
+        at the cost of ~1/6 of the true detections (0.3 let 0.5 % of the frames through
+        with a false peak). −1 disables the gate.
 
     Target model, sub-pixel, covariance (beyond the paper)
     ------------------------------------------------------
@@ -95,7 +124,9 @@ class TrackerParams:
         Sub-pixel NCC peak: 3×3 fit of ``log γ`` (default; measured 0.01–0.05 px RMS on
         synthetic targets, slightly better than the quadratic), of ``γ``, or the integer peak.
     tm_cov_scale, tm_cov_floor_px : float
-        Calibration k and floor (px) of the NCC peak covariance (:mod:`vision.matching`).
+        Calibration k and floor (px) of the NCC peak covariance (:mod:`vision.matching`); the
+        tracker adds the template's reference uncertainty to it (:class:`~vision.tracker.
+        TrackState`).
     mf_cov_scale, mf_cov_floor_px : float
         Same for the morphological centroid (:mod:`vision.morphology`).
 
@@ -105,13 +136,34 @@ class TrackerParams:
         How the updated template is re-centred: on the strongest Harris corner (paper; the
         corner window is the expected target size, so for a compact target its strongest
         "corner" is the target itself), on the filtered-intensity centroid, or not at all.
+    recenter_at_detection : bool
+        Also re-centre the template cut at a detection. Off: the database template is centred
+        by construction, so the detected position has not drifted and the corner's own error
+        (~0.1–0.5 px in noise) would only be added to it; the paper re-centres every new
+        template, so ``true`` is its literal reading.
     recenter_max_px : float
         Largest re-centring shift accepted, px; a farther corner belongs to the background and
         the template is kept centred on the measurement.
+    recenter_keep_offset : bool
+        Re-centre the template so that the corner keeps the offset from the reference point
+        it had when the track started (measured at the detection), rather than putting the
+        corner at the centre (beyond the paper). The strongest corner of the simulated
+        octocopter is its body, ~1.5 px above the label centroid (body and legs) that the
+        database templates are centred on; re-centring on the corner itself biases the
+        tracked position by up to that much (v error std 0.7–0.85 px on ft1 flights, 0.3 px
+        without re-centring). Off by default: the offset measured in one detection frame
+        is itself noisy, and on the simulated flights the tracks it produced locked onto
+        clutter more often (ft3 seed 6103: FA+WD 4 % → 34 %).
     recenter_deadband_px : float
         Smaller shifts are not applied, px: the corner is itself uncertain by ~0.1 px, three
         times the NCC peak, so re-centring every update would add noise rather than remove
         drift (measured on the synthetic sequences: mean error 0.2 px with, 0.03 px without).
+    upd_after_mf : bool
+        Also renew the template after a morphological-filter success (beyond eq. 7, which
+        updates only after TM-inside). TM-inside has just failed although the target was
+        found, so the template no longer fits (a new background, an appearance change);
+        without a renewal TM-inside stays blind until a re-detection, and the track rests
+        on the filter alone.
     scale_adapt : bool
         Resize a template whose range differs from the hinted one by more than ``scale_tol``.
     scale_tol : float
@@ -124,8 +176,36 @@ class TrackerParams:
         same for every target, so after removing it the relative error is the DGPS error and
         the non-translational part of the attitude error (tens of px at most).
     tr_relative_motion : bool
-        Propagate the previous LOS with the relative velocity implied by two successive
-        broadcast relative positions (the extension proposed after eq. 4); off = eq. (4).
+        Propagate the previous LOS with the relative velocity (the extension the paper
+        proposes after eq. 4: "using the velocities of the two aircraft estimated by the
+        corresponding onboard navigation systems"): ``TargetInput.rho_n_rate`` when given,
+        else the difference of two successive broadcast relative positions; off = eq. (4).
+        On by default: on the simulated flights at 1 Hz the target falls inside the 50×50 px
+        window in 56–83 % of the frames with eq. (4) and in 92–96 % with the velocities
+        (the paper reports 90 % for its flights).
+    W_out_scale : float
+        TM-outside searches a window ``W_out_scale`` times the tracking window around the
+        prediction (beyond the paper, which searches the whole image: ``0``). With the
+        velocity-aided prediction the target leaves the 50×50 window in 4–8 % of the frames
+        and then lies within ~40 px of the prediction, while a whole-image search with a
+        small template finds look-alike clutter hundreds of pixels away (on the simulated
+        flights most whole-image TM-outside matches were such wrong detections, and each one
+        moved the track onto the clutter).
+    tm_out_outside_fov : bool
+        Run TM-outside also when the tracking prediction puts the target more than half a
+        window outside the image. Off (default): the frame-to-frame attitude change is
+        accurate, so the target has left the field of view (a 360° turn) and a whole-image
+        match could only be a false alarm; the track coasts towards deletion instead.
+    det_templates : int
+        When ``select_template`` offers several database templates (a list, best first), the
+        detector tries up to this many and keeps the highest γmax (one threshold τ_det for
+        all). 3, the simulator database's templates per bin: on the simulated flights the
+        best of a bin's templates finds the target in about half the frames against a third
+        for its single best-contrast template, with no more false peaks above τ_det.
+    det_memory : bool
+        When a track is deleted, remember its last image template; the detector tries it
+        besides the database template (the higher γmax wins, same threshold τ_det). After a
+        short absence it fits the target much better than a template from another flight.
 
     Metrics
     -------
@@ -150,21 +230,31 @@ class TrackerParams:
     mf_min_blob_frac: float = 0.1
     mf_max_blob_frac: float = 4.0
     bh_sigma_floor: float = 1.0
+    mf_min_snr: float = 12.0
+    tm_prefilter: str = "hat"
+    tm_raw_min: float = 0.5
     target_span_m: float = 0.8
     target_aspect: float = 0.67
     subpixel: str = "gaussian"
     tm_cov_scale: float = TM_COV_SCALE
-    tm_cov_floor_px: float = 0.05
+    tm_cov_floor_px: float = 0.01
     mf_cov_scale: float = MF_COV_SCALE
     mf_cov_floor_px: float = 0.07
     recenter: str = "harris"
+    recenter_at_detection: bool = False
     recenter_max_px: float = 3.0
     recenter_deadband_px: float = 0.5
+    recenter_keep_offset: bool = False
+    upd_after_mf: bool = False
     scale_adapt: bool = True
     scale_tol: float = 0.1
     det_candidates: int = 5
     assoc_tol_px: float = 40.0
-    tr_relative_motion: bool = False
+    tr_relative_motion: bool = True
+    W_out_scale: float = 3.0
+    tm_out_outside_fov: bool = False
+    det_templates: int = 3
+    det_memory: bool = False
     tau_pix: float = 10.0
 
     def __post_init__(self) -> None:
@@ -185,18 +275,18 @@ class TrackerParams:
                 object.__setattr__(self, f.name, float(val))
             elif kind == "str" and val not in _CHOICES[f.name]:
                 raise ValueError(f"TrackerParams.{f.name}: {val!r} not in {_CHOICES[f.name]}")
-        for name in ("tau_det", "tau_tr_in", "tau_tr_out", "tau_upd"):
+        for name in ("tau_det", "tau_tr_in", "tau_tr_out", "tau_upd", "tm_raw_min"):
             if not -1.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} not in [-1, 1]")
         positive = ("W_v_det", "W_u_tr", "W_v_tr", "N_d", "n_BH", "target_span_m",
                     "target_aspect", "tm_cov_scale", "mf_cov_scale", "tau_pix", "mf_max_blob_frac",
-                    "det_candidates", "assoc_tol_px")
+                    "det_candidates", "assoc_tol_px", "det_templates")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be > 0")
-        non_negative = ("mf_merge_px", "mf_min_blob_px", "mf_min_blob_frac", "bh_sigma_floor",
-                        "tm_cov_floor_px", "mf_cov_floor_px", "recenter_max_px", "scale_tol",
-                        "recenter_deadband_px")
+        non_negative = ("W_out_scale", "mf_min_snr", "mf_merge_px", "mf_min_blob_px",
+                        "mf_min_blob_frac", "bh_sigma_floor", "tm_cov_floor_px",
+                        "mf_cov_floor_px", "recenter_max_px", "scale_tol", "recenter_deadband_px")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")

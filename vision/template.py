@@ -30,8 +30,12 @@ from vision.matching import subpixel_peak, template_center
 from vision.morphology import hat_filter, structuring_element_size, template_polarity
 
 __all__ = [
+    "MIN_TEMPLATE_PX",
+    "RECENTER_SIGMA_PX",
     "TemplateUpdate",
     "adapt_template_scale",
+    "center_template",
+    "corner_offset",
     "extract_patch",
     "harris_center",
     "scale_template",
@@ -40,6 +44,11 @@ __all__ = [
 ]
 
 MIN_TEMPLATE_PX = 3
+
+#: Standard deviation of a re-centring shift, px: the strongest-corner position was measured
+#: at 0.03–0.18 px RMS on synthetic 5–15 px targets with noise σ = 1–3 (more in heavier noise);
+#: 0.3 px is what a template re-centred on it adds to its reference uncertainty.
+RECENTER_SIGMA_PX = 0.3
 
 
 @dataclass(frozen=True)
@@ -73,7 +82,7 @@ def should_update(score: float, tau_tr_in: float, tau_upd: float) -> bool:
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a, dtype=np.float32)
+    a = np.array(a, dtype=np.float32, order="C", copy=True)  # never freeze the caller's array
     a.setflags(write=False)
     return a
 
@@ -170,6 +179,57 @@ def _centroid_center(
     return float(sub.sum(axis=0) @ xs / tot - cu), float(sub.sum(axis=1) @ ys / tot - cv_)
 
 
+def corner_offset(
+    image: np.ndarray,
+    center_uv: tuple[float, float],
+    size_wh: tuple[int, int],
+    expected_wh_px: tuple[float, float],
+    method: str = "harris",
+    max_shift_px: float = 3.0,
+    valid_mask: np.ndarray | None = None,
+    harris_k: float = 0.04,
+) -> tuple[float, float] | None:
+    """Offset of the strongest Harris corner (or the filtered centroid) from ``center_uv``.
+
+    The re-centring measurement of :func:`update_template`, on a patch of the template's size
+    plus room for the corner window; None where it cannot be measured.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+    center_uv : (u, v)
+        Current estimate of the target centre, px.
+    size_wh : (w, h)
+        Template size, px.
+    expected_wh_px : (w, h)
+        Expected target size, px (the corner window).
+    method : {'harris', 'centroid'}
+    max_shift_px : float
+        Search radius, px.
+    valid_mask : ndarray of bool, optional
+    harris_k : float
+
+    Returns
+    -------
+    (du, dv) or None
+    """
+    if method not in ("harris", "centroid"):
+        raise ValueError(f"method: {method!r} not in ('harris', 'centroid')")
+    w, h = int(size_wh[0]), int(size_wh[1])
+    u, v = float(center_uv[0]), float(center_uv[1])
+    # A larger patch gives the corner window its full support around every candidate.
+    bs = max(3, int(round(max(expected_wh_px))) | 1)
+    margin = int(np.ceil(max_shift_px)) + bs // 2 + 2
+    big, _ = extract_patch(image, (u, v), (w + 2 * margin, h + 2 * margin), valid_mask)
+    if big is None:  # near the border: re-centre within the template itself
+        big, _ = extract_patch(image, (u, v), (w, h), valid_mask)
+    if big is None:
+        return None
+    if method == "harris":
+        return harris_center(big, bs, max_shift_px, harris_k)
+    return _centroid_center(big, expected_wh_px, max_shift_px)
+
+
 def update_template(
     image: np.ndarray,
     center_uv: tuple[float, float],
@@ -180,6 +240,7 @@ def update_template(
     valid_mask: np.ndarray | None = None,
     harris_k: float = 0.04,
     deadband_px: float = 0.5,
+    ref_offset: tuple[float, float] = (0.0, 0.0),
 ) -> TemplateUpdate:
     """Cut a new template at the measured position and re-centre it (paper Section 4.3).
 
@@ -203,6 +264,13 @@ def update_template(
         uncertain by ~0.1 px (synthetic 15×10 px target, noise σ = 3), more than the NCC peak
         (~0.03 px), so re-centring on every update would add noise instead of removing drift.
         Drift is corrected once it exceeds the deadband.
+    ref_offset : (du, dv)
+        Where the corner (or centroid) should sit relative to the target's reference point,
+        px: the offset measured when the track started (:func:`corner_offset` at the
+        detection). The re-centring restores it instead of putting the corner itself at the
+        centre: the strongest corner of the octocopter is its body, while the reference point
+        (the label centroid the database templates are centred on) lies lower, between body
+        and legs; without it every re-centring would move the reference by that ~1.5 px.
 
     Returns
     -------
@@ -215,18 +283,10 @@ def update_template(
     shift = (0.0, 0.0)
     note = None
     if recenter != "none" and max_shift_px > 0:
-        # A larger patch gives the corner window its full support around every candidate.
-        bs = max(3, int(round(max(expected_wh_px))) | 1)
-        margin = int(np.ceil(max_shift_px)) + bs // 2 + 2
-        big, _ = extract_patch(image, (u, v), (w + 2 * margin, h + 2 * margin), valid_mask)
-        if big is None:  # near the border: re-centre within the template itself
-            big, _ = extract_patch(image, (u, v), (w, h), valid_mask)
-        off = None
-        if big is not None:
-            if recenter == "harris":
-                off = harris_center(big, bs, max_shift_px, harris_k)
-            else:
-                off = _centroid_center(big, expected_wh_px, max_shift_px)
+        off = corner_offset(image, (u, v), (w, h), expected_wh_px, recenter, max_shift_px,
+                            valid_mask, harris_k)
+        if off is not None:
+            off = (off[0] - float(ref_offset[0]), off[1] - float(ref_offset[1]))
         if off is None or max(abs(off[0]), abs(off[1])) > max_shift_px:
             note = "recenter_rejected"
         elif max(abs(off[0]), abs(off[1])) > deadband_px:
@@ -241,6 +301,38 @@ def update_template(
     if float(patch.std()) < 1e-6:
         return TemplateUpdate(False, None, (u, v), (0.0, 0.0), "flat_template")
     return TemplateUpdate(True, _readonly(patch), (cu_new, cv_new), shift, note)
+
+
+def center_template(template: np.ndarray, centre_px: tuple[float, float]) -> np.ndarray:
+    """Shift a template so that the target point ``centre_px`` lands on its geometric centre.
+
+    Database templates carry the labelled target centroid in template pixels, which need not
+    be the geometric centre that :mod:`vision.matching` reports. The shift is exact
+    (``cv2.warpAffine``, bicubic, replicated border: the template's margin is background).
+
+    Parameters
+    ----------
+    template : ndarray, shape (h, w)
+    centre_px : (u, v)
+        Target point in template pixels (origin at the top-left pixel centre), px.
+
+    Returns
+    -------
+    ndarray, shape (h, w), float32, read-only
+    """
+    t = np.asarray(template, dtype=np.float32)
+    h, w = t.shape
+    cu, cv_ = template_center((h, w))
+    du, dv = cu - float(centre_px[0]), cv_ - float(centre_px[1])
+    if not (np.isfinite(du) and np.isfinite(dv)):
+        raise ValueError(f"centre_px: {centre_px} must be finite")
+    if abs(du) > w / 2 or abs(dv) > h / 2:
+        raise ValueError(f"centre_px: {centre_px} lies outside the {w}x{h} template")
+    if du == 0.0 and dv == 0.0:
+        return _readonly(t)
+    M = np.array([[1.0, 0.0, du], [0.0, 1.0, dv]])
+    out = cv2.warpAffine(t, M, (w, h), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    return _readonly(out)
 
 
 def scale_template(template: np.ndarray, factor: float) -> np.ndarray | None:

@@ -44,6 +44,11 @@ of the morphological filter (``mf_none`` / ``mf_ambiguous``: what the window aro
 prediction holds), else that of the last method; ``detail`` lists every step, e.g.
 ``TM_IN:below_threshold(0.712);MF:mf_ambiguous(2);TM_OUT:below_threshold(0.801)``.
 
+Covariance of a measurement: the NCC peak's (``vision.matching``: peak curvature, noise level
+and residual correlation) plus, for template-matching methods, the uncertainty of the
+template's reference point (the covariance of the measurement it was cut at, accumulated over
+updates, :class:`TrackState`); for MF the centroid's (``vision.morphology``).
+
 Rotations (DESIGN §3): ``C_nb`` body → NED (the autopilot's coarse attitude), ``C_bc`` camera →
 body. The paper's ``R_nb`` is our ``C_bn``; the predictions are in :mod:`vision.hints`.
 """
@@ -65,9 +70,17 @@ from vision.hints import (
     window_box,
 )
 from vision.matching import MatchResult, match_candidates, match_template
-from vision.morphology import morphological_detect
+from vision.morphology import morphological_detect, structuring_element_size, template_polarity
 from vision.params import TrackerParams
-from vision.template import MIN_TEMPLATE_PX, adapt_template_scale, should_update, update_template
+from vision.template import (
+    MIN_TEMPLATE_PX,
+    RECENTER_SIGMA_PX,
+    adapt_template_scale,
+    center_template,
+    corner_offset,
+    should_update,
+    update_template,
+)
 
 __all__ = [
     "METHODS",
@@ -96,6 +109,7 @@ def _ro(a: np.ndarray, dtype=float) -> np.ndarray:
 _NAN3 = _ro(np.full(3, np.nan))
 _NAN22 = _ro(np.full((2, 2), np.nan))
 _NAN33 = _ro(np.full((3, 3), np.nan))
+_ZERO22 = _ro(np.zeros((2, 2)))
 
 
 @dataclass(frozen=True)
@@ -105,20 +119,31 @@ class TargetInput:
     Attributes
     ----------
     select_template : callable
-        ``select_template(range_m) -> (template, template_range_m)`` or None: the database
-        template for a range (grey 2-D array centred on the target) and the range it was taken
-        at. Raising ``LookupError``/``ValueError`` or returning None means "no template".
+        ``select_template(range_m) -> (template, template_range_m[, centre_px])`` or None: the
+        database template for a range (grey 2-D array), the range it was taken at and,
+        optionally, the target's centre in template pixels ``(u, v)`` (origin at the top-left
+        pixel centre; default: the geometric centre ``((w-1)/2, (h-1)/2)``). Raising
+        ``LookupError``/``ValueError`` or returning None means "no template". It may also
+        return a *list* of such entries, best first (e.g. every template of the range bin):
+        the detector then tries the first ``det_templates`` of them and keeps the best γmax.
     rho_n : array_like, shape (3,), optional
         Relative position tracker → target in NED, m (broadcast / DGPS); None if unknown.
         Detection needs it; while tracking it only supplies the range (and, with
         ``tr_relative_motion``, the relative motion), so a missing one is tolerated there.
     range_m : float, optional
         Range hint, m, overriding ``|rho_n|`` (e.g. from the target's expected image size).
+    rho_n_rate : array_like, shape (3,), optional
+        Relative velocity target − tracker in NED, m/s (the two vehicles' own velocity
+        estimates, e.g. the broadcast one and the tracker's GNSS velocity). With
+        ``tr_relative_motion`` the eq. (4) prediction is propagated with it (the extension
+        the paper proposes after eq. 4); without it, the rate is the difference of
+        successive ``rho_n`` (noisier: it carries the GNSS position noise of both epochs).
     """
 
     select_template: TemplateSelector
     rho_n: np.ndarray | None = None
     range_m: float | None = None
+    rho_n_rate: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -207,6 +232,17 @@ class TrackState:
     is it rescaled to ``template_range_m`` (the working copy). ``los_c``, ``C_nb``, ``t``,
     ``rho_n`` and ``range_m`` are those of the last measurement; ``n_fail`` counts consecutive
     tracking failures; ``n_upd`` counts template updates over the whole run.
+    ``rho_n_rate`` is the relative velocity given with the last measurement. ``corner_ref``
+    is the offset of the re-centring corner from the reference point measured at the
+    detection (``recenter_keep_offset``). ``memory`` is
+    the last image template of a deleted track (at ``memory_range_m``): with
+    ``det_memory`` the detector tries it besides the database template.
+    ``template_cov`` (px²) is the uncertainty of the template's reference point: zero for a
+    database template (centred by construction), the covariance of the measurement it was cut
+    at otherwise. It is added to the covariance of every template-matching measurement made
+    with it, since the error of the cut carries over to all of them, and so accumulates over
+    updates as drift does — until a re-centring replaces it by the corner's own uncertainty
+    (``RECENTER_SIGMA_PX``); with re-centring on, it is capped at deadband² + that.
     """
 
     mode: str = "detect"
@@ -221,6 +257,11 @@ class TrackState:
     range_m: float = _NAN
     n_fail: int = 0
     n_upd: int = 0
+    template_cov: np.ndarray = field(default_factory=lambda: _ZERO22)
+    rho_n_rate: np.ndarray | None = None
+    memory: np.ndarray | None = None
+    memory_range_m: float = _NAN
+    corner_ref: tuple = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -255,6 +296,9 @@ def _grey(image, camera: PinholeCamera) -> tuple[np.ndarray | None, str]:
         img = img.astype(np.float32)
     if img.dtype == np.float32 and not np.isfinite(float(img.sum())):
         return None, "unreadable_frame"
+    if img.dtype != np.float32:
+        # Once per frame, instead of once per search crop (several per frame).
+        img = img.astype(np.float32)
     if img.shape != (camera.height, camera.width):
         return None, "frame_size_mismatch"
     return img, ""
@@ -268,6 +312,16 @@ def _finite_rho(rho_n) -> np.ndarray | None:
     except (TypeError, ValueError):
         return None
     return r if np.all(np.isfinite(r)) and np.linalg.norm(r) > 0 else None
+
+
+def _finite_vec(x) -> np.ndarray | None:
+    if x is None:
+        return None
+    try:
+        r = np.asarray(x, dtype=float).reshape(3)
+    except (TypeError, ValueError):
+        return None
+    return r if np.all(np.isfinite(r)) else None
 
 
 def _hint_range(target: TargetInput, rho: np.ndarray | None) -> float:
@@ -302,23 +356,40 @@ def _valid_template(tpl) -> np.ndarray | None:
     return t
 
 
-def _select(target: TargetInput, range_m: float):
-    """Database template for the range, or None (never raises)."""
+def _one_template(out):
+    """(template, range) from one ``(template, range[, centre])`` entry, or None."""
+    try:
+        tpl, tpl_range, *rest = out
+        tpl_range = float(tpl_range)
+    except (TypeError, ValueError):
+        return None
+    tpl = _valid_template(tpl)
+    if tpl is None or not (np.isfinite(tpl_range) and tpl_range > 0) or len(rest) > 1:
+        return None
+    if rest and rest[0] is not None:
+        try:  # the database's labelled centre becomes the template's reference point
+            tpl = center_template(tpl, (float(rest[0][0]), float(rest[0][1])))
+        except (TypeError, ValueError, IndexError):
+            return None
+    return tpl, tpl_range
+
+
+def _select(target: TargetInput, range_m: float, max_templates: int = 1):
+    """Database templates for the range: a list of (template, range), best first, or None.
+
+    ``select_template`` returns one ``(template, range[, centre])`` entry or a list of them
+    (several templates of the range bin); unusable entries are dropped. Never raises.
+    """
     try:
         out = target.select_template(range_m)
     except (LookupError, ValueError):
         return None
     if out is None:
         return None
-    try:
-        tpl, tpl_range = out
-        tpl_range = float(tpl_range)
-    except (TypeError, ValueError):
-        return None
-    tpl = _valid_template(tpl)
-    if tpl is None or not (np.isfinite(tpl_range) and tpl_range > 0):
-        return None
-    return tpl, tpl_range
+    entries = out if isinstance(out, list) else [out]
+    good = [t for t in (_one_template(e) for e in entries[: max(1, max_templates)])
+            if t is not None]
+    return good or None
 
 
 def _scaled(tpl: np.ndarray, tpl_range: float, range_m: float, params: TrackerParams):
@@ -358,16 +429,51 @@ def _match_reason(m: MatchResult) -> str:
             "region_at_border": "target_at_border"}.get(m.reason or "", m.reason or "")
 
 
+def _tm_filter(tpl: np.ndarray, exp_wh, params: TrackerParams):
+    """``(hat, raw_min)`` arguments of the matcher for this template (``tm_prefilter``)."""
+    if params.tm_prefilter == "none":
+        return None, None
+    pol = params.polarity
+    if pol == "auto":
+        pol = template_polarity(tpl)
+    if pol == "both":  # unclear polarity: grey levels (see vision.matching.hat_response)
+        return None, None
+    ks = structuring_element_size(exp_wh, params.se_scale)
+    raw_min = params.tm_raw_min if params.tm_raw_min > -1.0 else None
+    return (ks, pol), raw_min
+
+
 def _match(frame: _Frame, tpl: np.ndarray, bounds, params: TrackerParams,
-           exclude=()) -> MatchResult:
+           exclude=(), exp_wh=None, gate: bool = True) -> MatchResult:
+    hat, raw_min = (None, None) if exp_wh is None else _tm_filter(tpl, exp_wh, params)
+    if not gate:
+        raw_min = None
+    # Peaks below every threshold are rejected whatever their covariance: skip computing it.
+    floor = min(params.tau_det, params.tau_tr_in, params.tau_tr_out)
     return match_template(frame.image, tpl, bounds, frame.valid_mask, params.subpixel,
-                          params.tm_cov_scale, params.tm_cov_floor_px, exclude)
+                          params.tm_cov_scale, params.tm_cov_floor_px, exclude, hat, raw_min,
+                          floor)
 
 
-def _cut_template(frame: _Frame, uv, size_wh, expected_wh, params: TrackerParams):
-    return update_template(frame.image, (float(uv[0]), float(uv[1])), size_wh, expected_wh,
-                           params.recenter, params.recenter_max_px, frame.valid_mask,
-                           deadband_px=params.recenter_deadband_px)
+def _cut_template(frame: _Frame, uv, cov_uv, size_wh, expected_wh, params: TrackerParams,
+                  recenter: bool = True, ref_offset=(0.0, 0.0)):
+    """Cut a template at a measurement; returns (TemplateUpdate, reference covariance)."""
+    upd = update_template(frame.image, (float(uv[0]), float(uv[1])), size_wh, expected_wh,
+                          params.recenter if recenter else "none", params.recenter_max_px,
+                          frame.valid_mask, deadband_px=params.recenter_deadband_px,
+                          ref_offset=ref_offset)
+    cov = np.array(cov_uv, dtype=float)
+    if upd.ok and upd.shift_uv != (0.0, 0.0):
+        # Re-centred: the reference is now the corner, whose error does not depend on the
+        # history of the cuts.
+        cov = RECENTER_SIGMA_PX**2 * np.eye(2)
+    elif recenter and params.recenter != "none":
+        # The re-centring check keeps the reference within the deadband of the corner, so
+        # its uncertainty stops growing there.
+        cap = params.recenter_deadband_px**2 + RECENTER_SIGMA_PX**2
+        w, V = np.linalg.eigh(0.5 * (cov + cov.T))
+        cov = (V * np.minimum(w, cap)) @ V.T
+    return upd, _ro(cov)
 
 
 # ------------------------------------------------------------------------------ detection
@@ -383,6 +489,9 @@ class _DetJob:
     tpl_range_m: float
     bounds: tuple[float, float, float, float]
     out_status: str
+    rate: np.ndarray | None = None
+    alt: tuple = ()  # further (template, range) pairs: more database ones, then the memory
+    memory_last: bool = False  # the last entry of alt is the remembered track template
 
 
 def _detect_prepare(state: TrackState, frame: _Frame, name: str, target: TargetInput,
@@ -416,14 +525,40 @@ def _detect_prepare(state: TrackState, frame: _Frame, name: str, target: TargetI
     # The hinted u is unreliable (heading error, Table 3: hundreds of px), so a failed
     # detection says "not in the field of view" only when the hinted row is off the image.
     out_status = "lost" if -0.5 <= v_pr <= H - 0.5 else "not_in_fov"
-    sel = _select(target, range_m)
+    sel = _select(target, range_m, params.det_templates)
     if sel is None:
         return state, _none(frame, name, out_status, "no_template_for_range",
                             f"DET:no_template_for_range({range_m:.1f} m)", u_pr, v_pr, range_m)
-    db_tpl, db_range = sel
+    (db_tpl, db_range), others = sel[0], sel[1:]
     tpl, tpl_range = _scaled(db_tpl, db_range, range_m, params)
     bounds = (0.0, W - 1.0, float(rows.v0), float(rows.v1 - 1))
-    return _DetJob(rho, range_m, u_pr, v_pr, tpl, tpl_range, bounds, out_status)
+    alt = tuple(_scaled(t, r, range_m, params) for t, r in others)
+    if params.det_memory and state.memory is not None and np.isfinite(state.memory_range_m):
+        alt = alt + (_scaled(state.memory, state.memory_range_m, range_m, params),)
+    rate = _finite_vec(target.rho_n_rate)
+    mem = bool(params.det_memory and state.memory is not None
+               and np.isfinite(state.memory_range_m))
+    return _DetJob(rho, range_m, u_pr, v_pr, tpl, tpl_range, bounds, out_status,
+                   _ro(rate) if rate is not None else None, alt, mem)
+
+
+def _det_match(frame: _Frame, job: _DetJob, params: TrackerParams, exclude=()):
+    """Best stripe match over the job's templates: (MatchResult, job with that template, tag).
+
+    The database template first; with ``det_memory`` also the last track's own template
+    (this target as this camera saw it, scaled to the range), which after a short absence
+    (a 360° turn) fits the target far better than a template from another flight. The
+    higher γmax wins; both face the same threshold.
+    """
+    exp_wh = _expected_size(job.range_m, params, frame.camera)
+    best = (_match(frame, job.tpl, job.bounds, params, exclude, exp_wh), job, "")
+    n_db = len(job.alt) - int(bool(job.memory_last))
+    for k, (tpl, tpl_range) in enumerate(job.alt):
+        m = _match(frame, tpl, job.bounds, params, exclude, exp_wh)
+        if m.ok and (not best[0].ok or m.score > best[0].score):
+            tag = f":template{k + 2}" if k < n_db else ":memory"
+            best = (m, replace(job, tpl=tpl, tpl_range_m=tpl_range), tag)
+    return best
 
 
 def _detect_finish(state: TrackState, frame: _Frame, name: str, job: _DetJob, m: MatchResult,
@@ -442,15 +577,30 @@ def _detect_finish(state: TrackState, frame: _Frame, name: str, job: _DetJob, m:
     # Detected: the tracking template is cut from this image (paper Section 4.2, first line).
     tpl = job.tpl
     exp_wh = _expected_size(job.range_m, params, frame.camera)
-    upd = _cut_template(frame, m.uv, (tpl.shape[1], tpl.shape[0]), exp_wh, params)
+    # No re-centring here: the database template is centred by construction, so the cut at
+    # the detected position has not drifted, and the corner's own error would only add to it.
+    upd, ref_cov = _cut_template(frame, m.uv, m.cov_uv, (tpl.shape[1], tpl.shape[0]), exp_wh,
+                                 params, recenter=params.recenter_at_detection)
     src, src_range = (upd.template, job.range_m) if upd.ok else (tpl, job.tpl_range_m)
+    ref_cov = ref_cov if upd.ok else _ZERO22
+    # Where the re-centring corner sits relative to the detected reference point: later
+    # re-centrings restore this offset (vision.template.update_template, ref_offset).
+    corner_ref = (0.0, 0.0)
+    if params.recenter != "none" and params.recenter_keep_offset:
+        off = corner_offset(frame.image, upd.center_uv if upd.ok else m.uv,
+                            (tpl.shape[1], tpl.shape[0]), exp_wh, params.recenter,
+                            params.recenter_max_px, frame.valid_mask)
+        if off is not None and max(abs(off[0]), abs(off[1])) <= params.recenter_max_px:
+            corner_ref = (float(off[0]), float(off[1]))
     detail = f"DET:ok({m.score:.3f}){note}" + ("" if upd.ok else f";UPD:{upd.reason}")
     res = _measurement(frame, name, "detected", "DET", m.uv, m.cov_uv, m.score, detail,
                        *args, upd.ok)
     new = TrackState(mode="track", template=src, template_range_m=src_range, template_src=src,
                      template_src_range_m=src_range, los_c=res.los_c, C_nb=_ro(frame.C_nb),
                      t=frame.t, rho_n=_ro(job.rho), range_m=job.range_m, n_fail=0,
-                     n_upd=state.n_upd + int(upd.ok))
+                     n_upd=state.n_upd + int(upd.ok), template_cov=ref_cov,
+                     rho_n_rate=job.rate, memory=state.memory,
+                     memory_range_m=state.memory_range_m, corner_ref=corner_ref)
     return new, res
 
 
@@ -459,8 +609,8 @@ def _detect(state: TrackState, frame: _Frame, name: str, target: TargetInput,
     job = _detect_prepare(state, frame, name, target, params)
     if not isinstance(job, _DetJob):
         return job
-    m = _match(frame, job.tpl, job.bounds, params, exclude)
-    return _detect_finish(state, frame, name, job, m, params)
+    m, job, note = _det_match(frame, job, params, exclude)
+    return _detect_finish(state, frame, name, job, m, params, note)
 
 
 def _associate(jobs: dict[str, _DetJob], cands: dict[str, list[MatchResult]],
@@ -532,13 +682,20 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
     u_pr = v_pr = _NAN
     in_image = False
     hint = None
+    rate_now = _finite_vec(target.rho_n_rate)
     try:
         kw = {}
         dt = frame.t - state.t
-        if (params.tr_relative_motion and rho is not None and state.rho_n is not None
-                and np.isfinite(dt) and dt > 0):
-            kw = dict(rho_n_rate=(rho - state.rho_n) / dt, dt=dt,
-                      range_m=float(np.linalg.norm(state.rho_n)))
+        if params.tr_relative_motion and state.rho_n is not None and np.isfinite(dt) and dt > 0:
+            rate = None
+            if rate_now is not None:
+                # Trapezoidal mean of the relative velocity over the interval.
+                rate = rate_now if state.rho_n_rate is None else 0.5 * (rate_now +
+                                                                        state.rho_n_rate)
+            elif rho is not None:
+                rate = (rho - state.rho_n) / dt
+            if rate is not None:
+                kw = dict(rho_n_rate=rate, dt=dt, range_m=float(np.linalg.norm(state.rho_n)))
         hint = predict_tracking(state.los_c, state.C_nb, frame.C_nb, frame.C_bc, cam, **kw)
     except ValueError as exc:
         structural = "nan_hint"
@@ -567,9 +724,13 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
 
     result = None
     gamma_in = _NAN
+    tpl_cov = state.template_cov
     if bounds is not None:
         # ---- TM inside the window
-        m = _match(frame, tpl, bounds, params, exclude)
+        # No grey-level gate inside the window: the gate controls false alarms of the wide
+        # searches, and a template cut from the image carries its background, whose change
+        # would lower the grey-level NCC of the true target there.
+        m = _match(frame, tpl, bounds, params, exclude, exp_wh, gate=False)
         if m.ok:
             gamma_in = last_score = m.score
         if not m.ok:
@@ -588,14 +749,17 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
             steps.append(f"TM_IN:ok({m.score:.3f})")
             updated = False
             new_src, new_src_range = state.template_src, state.template_src_range_m
+            cov = m.cov_uv + state.template_cov
             if should_update(m.score, params.tau_tr_in, params.tau_upd):
-                upd = _cut_template(frame, m.uv, (tpl.shape[1], tpl.shape[0]), exp_wh, params)
+                upd, ref_cov = _cut_template(frame, m.uv, cov, (tpl.shape[1], tpl.shape[0]),
+                                             exp_wh, params, ref_offset=state.corner_ref)
                 steps.append("UPD:ok" if upd.ok else f"UPD:{upd.reason}")
                 if upd.ok:
                     updated = True
                     new_src, new_src_range = upd.template, range_m
                     tpl, tpl_range = upd.template, range_m
-            result = ("TM_IN", m.uv, m.cov_uv, m.score, _NAN, updated, new_src, new_src_range)
+                    tpl_cov = ref_cov
+            result = ("TM_IN", m.uv, cov, m.score, _NAN, updated, new_src, new_src_range)
         # ---- morphological filtering in the same window
         if result is None:
             b = morphological_detect(
@@ -605,11 +769,26 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                 min_blob_frac=params.mf_min_blob_frac, max_blob_frac=params.mf_max_blob_frac,
                 sigma_floor=params.bh_sigma_floor, valid_mask=frame.valid_mask,
                 cov_scale=params.mf_cov_scale, cov_floor_px=params.mf_cov_floor_px,
-                exclude=exclude)
+                exclude=exclude, min_snr=params.mf_min_snr)
             if b.ok:
                 steps.append(f"MF:ok({b.polarity},{b.snr:.1f})")
-                result = ("MF", b.uv, b.cov_uv, gamma_in, b.snr, False, state.template_src,
-                          state.template_src_range_m)
+                updated = False
+                new_src, new_src_range = state.template_src, state.template_src_range_m
+                if params.upd_after_mf:
+                    # Beyond the paper: the template failed here (TM-inside below threshold)
+                    # while the target was found, so the appearance or the background has
+                    # changed: renew the template at the blob, or TM-inside stays blind.
+                    upd, ref_cov = _cut_template(frame, b.uv, b.cov_uv,
+                                                 (tpl.shape[1], tpl.shape[0]), exp_wh, params,
+                                                 ref_offset=state.corner_ref)
+                    steps.append("UPD:ok" if upd.ok else f"UPD:{upd.reason}")
+                    if upd.ok:
+                        updated = True
+                        new_src, new_src_range = upd.template, range_m
+                        tpl, tpl_range = upd.template, range_m
+                        tpl_cov = ref_cov
+                result = ("MF", b.uv, b.cov_uv, gamma_in, b.snr, updated, new_src,
+                          new_src_range)
             else:
                 r = b.reason or "mf_none"
                 steps.append(f"MF:{r}({b.n_candidates})" if r == "mf_ambiguous" else f"MF:{r}")
@@ -617,9 +796,25 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                     r = "window_outside_image" if r == "region_outside_image" else r
                     structural = structural or r
                 mf_reason = r
-    # ---- TM over the whole image
-    if result is None:
-        m = _match(frame, tpl, None, params, exclude)
+    # ---- TM over the whole image; not when the prediction has left the image by more than
+    #      half a window (unless tm_out_outside_fov): after an accurate attitude change the
+    #      target is then out of the field of view (a 360° turn), and a match could only be
+    #      a false alarm.
+    left_fov = hint is not None and bounds is None and not params.tm_out_outside_fov
+    if result is None and left_fov:
+        steps.append("TM_OUT:skipped(prediction_outside_image)")
+    out_bounds = None  # the whole image (paper)
+    if params.W_out_scale > 0 and hint is not None and hint.in_front:
+        # Beyond the paper: a larger window around the prediction instead of the whole image.
+        try:
+            box = window_box(u_pr, v_pr, int(round(params.W_out_scale * params.W_u_tr)),
+                             int(round(params.W_out_scale * params.W_v_tr)), W, H)
+        except ValueError:
+            box = None
+        if box is not None and not box.empty:
+            out_bounds = (float(box.u0), float(box.u1 - 1), float(box.v0), float(box.v1 - 1))
+    if result is None and not left_fov:
+        m = _match(frame, tpl, out_bounds, params, exclude, exp_wh)
         if not m.ok:
             r = _match_reason(m)
             steps.append(f"TM_OUT:{r}")
@@ -634,8 +829,8 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                 last_reason = "target_at_border"
             else:
                 steps.append(f"TM_OUT:ok({m.score:.3f})")
-                result = ("TM_OUT", m.uv, m.cov_uv, m.score, _NAN, False, state.template_src,
-                          state.template_src_range_m)
+                result = ("TM_OUT", m.uv, m.cov_uv + state.template_cov, m.score, _NAN, False,
+                          state.template_src, state.template_src_range_m)
 
     detail = ";".join(steps)
     if result is not None:
@@ -645,7 +840,9 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
         new = replace(state, template=tpl, template_range_m=tpl_range, template_src=src,
                       template_src_range_m=src_range, los_c=res.los_c, C_nb=_ro(frame.C_nb),
                       t=frame.t, rho_n=_ro(rho) if rho is not None else state.rho_n,
-                      range_m=range_m, n_fail=0, n_upd=state.n_upd + int(updated))
+                      range_m=range_m, n_fail=0, n_upd=state.n_upd + int(updated),
+                      template_cov=tpl_cov,
+                      rho_n_rate=_ro(rate_now) if rate_now is not None else None)
         return new, res
     reason = structural or mf_reason or last_reason or "below_threshold"
     return _fail(state, frame, name, params, reason,
@@ -657,7 +854,10 @@ def _fail(state: TrackState, frame: _Frame, name: str, params: TrackerParams, re
           tpl=None, tpl_range=_NAN) -> tuple[TrackState, TrackResult]:
     n_fail = state.n_fail + 1
     if n_fail >= params.N_d:
-        new = TrackState(n_upd=state.n_upd)
+        mem, mem_r = state.memory, state.memory_range_m
+        if state.template_src is not None and np.isfinite(state.template_src_range_m):
+            mem, mem_r = state.template_src, state.template_src_range_m
+        new = TrackState(n_upd=state.n_upd, memory=mem, memory_range_m=mem_r)
         detail = f"{detail};TRACK_DELETED({n_fail})"
     else:
         new = replace(state, n_fail=n_fail)
@@ -856,15 +1056,16 @@ class Tracker:
                 states[name], out[name] = job
         if len(jobs) == 1 and not anchors:
             (name, job), = jobs.items()
-            m = _match(frame, job.tpl, job.bounds, p, tuple(claimed))
-            states[name], out[name] = _detect_finish(states[name], frame, name, job, m, p)
+            m, job, note = _det_match(frame, job, p, tuple(claimed))
+            states[name], out[name] = _detect_finish(states[name], frame, name, job, m, p, note)
         elif jobs:
             best, cands = {}, {}
             for name, job in jobs.items():
+                hat, raw_min = _tm_filter(job.tpl, _expected_size(job.range_m, p, camera), p)
                 best[name], cands[name] = match_candidates(
                     frame.image, job.tpl, job.bounds, frame.valid_mask, p.det_candidates,
                     p.tau_det, None, p.subpixel, p.tm_cov_scale, p.tm_cov_floor_px,
-                    tuple(claimed))
+                    tuple(claimed), hat, raw_min)
             assign = _associate(jobs, cands, anchors, p.assoc_tol_px)
             for name, job in jobs.items():
                 if name in assign:
@@ -880,6 +1081,49 @@ class Tracker:
                                                              best[name], p)
         self._states.update(states)
         return {name: out[name] for name in targets}
+
+    def start(self, t: float, image, camera: PinholeCamera, C_bc, C_nb, name: str,
+              target: TargetInput, uv, search_px: float = 3.0) -> TrackResult:
+        """Start a track at a known position instead of detecting it.
+
+        The start that classical single-object trackers get (a hand-drawn or ground-truth
+        box): the detector's template (``target.select_template`` at the hinted range) is
+        matched within ``±search_px`` of ``uv`` instead of over the stripe, and the usual
+        detection check (γmax > τ_det) and template cut follow. Any previous track of
+        ``name`` is replaced. Failures return a result with a reason, as :meth:`step` does.
+
+        Parameters
+        ----------
+        t, image, camera, C_bc, C_nb
+            As for :meth:`step`.
+        name : str
+        target : TargetInput
+        uv : (float, float)
+            Known target centre, px.
+        search_px : float
+            Half-size of the search around ``uv``, px.
+
+        Returns
+        -------
+        TrackResult
+            ``method='DET'`` with ``detail`` ending in ``:start`` when the track started.
+        """
+        frame = _make_frame(t, image, camera, C_bc, C_nb, self.valid_mask)
+        state = TrackState(n_upd=self._states.get(name, TrackState()).n_upd)
+        bad = _frame_problem(state, frame, name, self.params)
+        if bad is not None:
+            self._states[name], res = bad
+            return res
+        job = _detect_prepare(state, frame, name, target, self.params)
+        if not isinstance(job, _DetJob):
+            self._states[name], res = job
+            return res
+        u, v = float(uv[0]), float(uv[1])
+        job = replace(job, bounds=(u - search_px, u + search_px, v - search_px, v + search_px))
+        m, job, note = _det_match(frame, job, self.params)
+        self._states[name], res = _detect_finish(state, frame, name, job, m, self.params,
+                                                 note + ":start")
+        return res
 
     def _anchor(self, res: TrackResult, frame: _Frame, target: TargetInput):
         """Offset measurement − eq. (1)–(2) prediction of a tracked target, or None."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from vision_synth import background, clean_template, compose
@@ -10,6 +11,7 @@ from vision.matching import (
     match_candidates,
     match_template,
     ncc_covariance,
+    residual_inflation,
     subpixel_peak,
     template_center,
 )
@@ -79,20 +81,33 @@ def test_covariance_is_honest(size, kind, noise):
     assert 1.5 < m < 2.6, m
 
 
-def test_covariance_floor_keeps_low_noise_honest():
-    """At low noise the gradient bias (~0.03 px) dominates; the default floor covers it."""
+def test_covariance_stays_honest_on_a_gradient_at_low_noise():
+    """At low noise the gradient bias (~0.03 px) dominates the white-noise error; the residual
+    inflation sees the correlated residual and keeps the normalised error honest."""
     rng = np.random.default_rng(13)
     tpl = clean_template()
-    nees, nees0 = [], []
-    for _ in range(100):
+    nees = []
+    for _ in range(150):
         c = (60.0 + rng.uniform(-0.5, 0.5), 50.0 + rng.uniform(-0.5, 0.5))
-        img = _scene(rng, c, noise=2.0, gradient=40.0)
-        b = (c[0] - 8, c[0] + 8, c[1] - 8, c[1] + 8)
-        r, r0 = match_template(img, tpl, b), match_template(img, tpl, b, cov_floor_px=0.0)
+        img = _scene(rng, c, noise=1.0, gradient=40.0)
+        r = match_template(img, tpl, (c[0] - 8, c[0] + 8, c[1] - 8, c[1] + 8))
         e = np.subtract(r.uv, c)
         nees.append(e @ np.linalg.solve(r.cov_uv, e))
-        nees0.append(e @ np.linalg.solve(r0.cov_uv, e))
-    assert np.mean(nees) < 2.6 < np.mean(nees0)
+    assert 1.3 < np.mean(nees) < 2.8, np.mean(nees)  # measured 1.6-2.3
+
+
+def test_residual_inflation():
+    rng = np.random.default_rng(14)
+    tpl = clean_template()
+    white = [residual_inflation(tpl + rng.normal(0, 5.0, tpl.shape), tpl) for _ in range(50)]
+    assert 1.0 <= np.mean(white) < 1.3
+    smooth = []
+    for _ in range(50):
+        n = cv2.GaussianBlur(rng.normal(0, 5.0, (tpl.shape[0] + 8, tpl.shape[1] + 8)), (0, 0), 1.5)
+        smooth.append(residual_inflation(tpl + n[4:-4, 4:-4], tpl))
+    assert np.mean(smooth) > 2.0
+    assert residual_inflation(tpl, tpl) == 1.0  # no residual
+    assert residual_inflation(tpl[:3, :3], tpl[:3, :3]) == 1.0  # too small to tell
 
 
 def test_covariance_grows_with_noise_and_shrinks_with_target_size():

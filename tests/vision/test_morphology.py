@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from vision_synth import background, clean_template, compose
@@ -189,3 +190,26 @@ def test_exclusion_zone_removes_a_claimed_candidate():
     img = _img(rng, [(48.0, 50.0), (72.0, 50.0)])
     r = morphological_detect(img, WIN, SIZE, polarity="dark", exclude=((48.0, 50.0, 10.0),))
     assert r.ok and abs(r.uv[0] - 72.0) < 0.3
+
+
+def test_correlated_clutter_inflates_the_centroid_covariance():
+    from vision.morphology import _correlation_inflation
+
+    rng = np.random.default_rng(14)
+    bgmask = np.ones((60, 60), bool)
+    white = [_correlation_inflation(rng.normal(0, 3, (60, 60)), bgmask) for _ in range(20)]
+    assert 1.0 <= np.mean(white) < 1.2
+    smooth = [_correlation_inflation(cv2.GaussianBlur(rng.normal(0, 3, (60, 60)), (0, 0), 2.0),
+                                     bgmask) for _ in range(20)]
+    assert np.mean(smooth) > 5.0
+    # End to end: the same target over smooth clutter of the same per-pixel spread as white
+    # noise gets a larger covariance.
+    clutter = cv2.GaussianBlur(np.random.default_rng(16).normal(0, 12, (100, 120))
+                               .astype(np.float32), (0, 0), 2.0)
+    sd = float(clutter.std())
+    img_w = _img(np.random.default_rng(15), [(60.0, 50.0)], noise=sd)
+    img_c = _img(np.random.default_rng(15), [(60.0, 50.0)], noise=0.0) + clutter
+    rw = morphological_detect(img_w, WIN, SIZE, polarity="dark", cov_floor_px=0.0)
+    rc = morphological_detect(img_c, WIN, SIZE, polarity="dark", cov_floor_px=0.0)
+    assert rw.ok and rc.ok
+    assert np.trace(rc.cov_uv) > 2.0 * np.trace(rw.cov_uv)

@@ -9,6 +9,7 @@ from vision_synth import background, clean_template, compose
 from vision.matching import match_template
 from vision.template import (
     adapt_template_scale,
+    center_template,
     extract_patch,
     harris_center,
     scale_template,
@@ -145,3 +146,25 @@ def test_adapt_template_scale():
         adapt_template_scale(t, 53.0, float("nan"))
     with pytest.raises(ValueError, match="template_range_m"):
         adapt_template_scale(t, 0.0, 50.0)
+
+
+def test_center_template_moves_the_labelled_centre_to_the_middle():
+    rng = np.random.default_rng(6)
+    c = (60.3, 50.6)
+    img = _scene(rng, c, noise=0.0)
+    # A database crop whose target centre is 2.3 px left / 1.4 px above its geometric centre.
+    off = (-2.3, -1.4)
+    patch, _ = extract_patch(img, (c[0] - off[0], c[1] - off[1]), (23, 17))
+    centre_px = (11.0 + off[0], 8.0 + off[1])
+    t = center_template(patch, centre_px)
+    assert t.shape == patch.shape and not t.flags.writeable
+    img2 = _scene(rng, (70.2, 45.7), noise=0.0)
+    r = match_template(img2, t, (60, 80, 35, 55))
+    assert np.hypot(r.uv[0] - 70.2, r.uv[1] - 45.7) < 0.15
+    r0 = match_template(img2, patch, (60, 80, 35, 55))  # uncorrected: off by the offset
+    assert np.hypot(r0.uv[0] - 70.2 + off[0], r0.uv[1] - 45.7 + off[1]) < 0.3
+    same = center_template(patch, (11.0, 8.0))
+    assert same is not patch and patch.flags.writeable  # the input is not frozen
+    np.testing.assert_array_equal(same, patch)
+    with pytest.raises(ValueError, match="centre_px"):
+        center_template(patch, (40.0, 8.0))

@@ -105,7 +105,8 @@ def test_morphological_filter_rescues_a_partially_occluded_target():
     yy, xx = np.mgrid[0:480, 0:752]
     img = img + 70.0 * np.exp(-((xx - uv[0] - 6) ** 2 + (yy - uv[1]) ** 2) / 32.0)  # a cloud
     frames[4] = np.clip(img, 0, 255).astype(np.uint8)
-    _, res = _run(seq, frames=frames)
+    # Grey-level matching (the paper's): the cloud defeats TM-inside, MF must rescue it.
+    _, res = _run(seq, TrackerParams(tm_prefilter="none"), frames=frames)
     assert res[4].method == "MF" and res[4].status == "tracked", res[4].detail
     assert "TM_IN:below_threshold" in res[4].detail
     assert np.hypot(res[4].u - uv[0], res[4].v - uv[1]) < 2.0
@@ -396,7 +397,7 @@ def test_claimed_pixels_are_not_matched_twice():
 def test_relative_motion_extension_keeps_a_fast_target_in_the_window():
     # 3.5 m/frame lateral at 80 m: ~44 px per frame, outside eq. (4)'s 50x50 window.
     seq = make_sequence(np.random.default_rng(3), n=10, east_rate=3.5)
-    _, plain = _run(seq)
+    _, plain = _run(seq, TrackerParams(tr_relative_motion=False))
     _, ext = _run(seq, TrackerParams(tr_relative_motion=True))
     assert [r.method for r in plain[1:]] == ["TM_OUT"] * 9  # eq. (4) alone: the window misses
     assert [r.method for r in ext[1:]] == ["TM_IN"] * 9
@@ -415,3 +416,34 @@ def test_scale_adaptation_follows_an_approaching_target():
     assert trk.states["d1"].template.shape[1] > 1.8 * first  # 150 m -> 70 m
     late = slice(10, 16)
     assert np.mean([r.score for r in res[late]]) > np.mean([r.score for r in fixed[late]])
+
+
+def test_template_reference_uncertainty_carries_over_and_accumulates():
+    seq = make_sequence(np.random.default_rng(4), n=6)
+    s, r = track_target(TrackState(), 0.0, seq["frames"][0], CAM, C_BC, seq["C_nb"][0], "d1",
+                        TargetInput(SELECT, seq["rho_n"][0][0]), TrackerParams(tau_upd=0.999))
+    # Cut at the detection: its reference is as uncertain as the detection itself.
+    np.testing.assert_allclose(s.template_cov, r.cov_uv)
+    traces = [np.trace(s.template_cov)]
+    for k in range(1, 6):
+        prev = s.template_cov
+        s, r = track_target(s, float(k), seq["frames"][k], CAM, C_BC, seq["C_nb"][k], "d1",
+                            TargetInput(SELECT, seq["rho_n"][k][0]), TrackerParams(tau_upd=0.999))
+        assert r.method == "TM_IN" and r.template_updated
+        assert np.all(np.linalg.eigvalsh(r.cov_uv - prev) > 0)  # match error + reference error
+        traces.append(np.trace(s.template_cov))
+    assert all(b > a for a, b in zip(traces, traces[1:]))  # drift grows like a random walk
+
+
+def test_database_centre_is_honoured(seq_turn):
+    tpl = clean_template(size_at(80.0))
+    h, w = tpl.shape
+    shifted = np.roll(np.roll(tpl, 2, axis=1), 1, axis=0)  # target 2 px right, 1 px down
+    centre = ((w - 1) / 2 + 2.0, (h - 1) / 2 + 1.0)
+    _, r = _one(select=lambda rng: (shifted, 80.0, centre))
+    uv = seq_turn["uv"][0, 0]
+    assert r.method == "DET" and np.hypot(r.u - uv[0], r.v - uv[1]) < 0.3
+    _, r = _one(select=lambda rng: (shifted, 80.0))  # without it, off by the shift
+    assert np.hypot(r.u - uv[0] + 2.0, r.v - uv[1] + 1.0) < 0.3
+    _, r = _one(select=lambda rng: (shifted, 80.0, (1e6, 0.0)))
+    _no_measurement(r, "no_template_for_range")

@@ -1,0 +1,1194 @@
+"""Architecture 1 — the chief/deputy EKF: high-accuracy attitude from DGPS/CDGPS baselines + LOS.
+
+The chief fuses its IMU (strapdown error-state EKF of :mod:`filters.errorstate`, 15 states:
+δp, δv, δθ in NED, gyro and accelerometer biases), its GNSS fix (antenna position and
+velocity with the lever arm), the magnetometer heading (until the first LOS is accepted) and,
+per deputy, the camera LOS against the LOS predicted from the differential-GNSS relative
+position, the estimated attitude and the calibrated camera mount (:func:`filters.models.los.
+chief_los`). ``docs/chief.md`` describes the filter and gives the measured figures.
+
+Configurations (:data:`CONFIGS`): ``gnss-ins-mag`` (no LOS: the magnetometer-limited heading),
+``los-dgps`` (LOS with code-DGPS baselines, ``carr_soln`` 0), ``los-cdgps`` (LOS with
+carrier-phase baselines, ``carr_soln`` 2, else 1).
+
+How a LOS measurement is built (:func:`build_los`), because every term of it matters at the
+0.01° level:
+
+- **Time.** The frame's exposure time is its stamp plus the nominal ``time_offset_s`` of
+  ``cam0/sensor.yaml``. The residual stamp error (offset + jitter, 1σ ``time_sigma_s``) moves
+  the LOS by ``σ_t·|ω_c × u|`` when the chief rotates: added to ``R`` with the gyro rate of
+  that instant.
+- **Baseline at the exposure time.** Relative positions come at the GNSS epochs (1 Hz), frames
+  between them: ``ρ`` is interpolated with a cubic Hermite spline through the two epochs and
+  the relative velocity ``v_deputy − v_chief`` of the two antennas' GNSS fixes (the deputy's
+  over the data link). On ft1 this is 0.04 mrad rms against 0.5 mrad for linear
+  interpolation. The velocity noise enters ``R_ρ`` through the Hermite weights.
+- **Local vertical.** The relative position is in the NED frame at the base antenna; it is
+  rotated into ``n`` with the chief's fix latitude/longitude.
+- **Visual centre.** ``ρ`` joins the antennas; the camera sees the deputy's body: its antenna
+  lever arm is removed assuming the deputy level (its attitude is not broadcast), the
+  residual ``|r|·σ_tilt`` goes into ``R_ρ``. The chief's ``lever_arm_b`` is camera −
+  antenna.
+- **Correlated errors.** Baseline errors are correlated in time (code DGPS over minutes);
+  ``R_ρ`` is inflated by :func:`~coopnav.estimation.common.correlation_inflation` with the
+  correlation time of the solution type. The camera mount is the calibrated ``T_BS``; its
+  residual misalignment (``mount_sigma_deg``, constant, unobservable) is a bias the filter
+  cannot average: its variance enters ``R`` multiplied by the number of LOS epochs in the
+  filter's memory and by the number of deputies (:func:`mount_inflation`), so the reported
+  attitude σ keeps it.
+- **LOS noise.** ``--los truth``: the label centroid plus N(0, σ²) pixel noise (σ 0.5 px by
+  default, seeded) — the LOS is unprojected through the camera model and its covariance is
+  the pixel covariance through the same model (``PinholeCamera.los_covariance``).
+  ``--los vision``: the tracker's ``results/track.csv`` (LOS and pixel covariance per frame).
+
+Arrival times: a LOS can be formed only when the baseline epoch after the frame has arrived
+over the data link, ~0.55 s after the exposure; the filter applies it at the exposure time by
+re-propagating from a snapshot (:meth:`filters.errorstate.ErrorStateEKF.update`).
+
+Large initial heading errors: while the heading σ exceeds ``align_above_deg`` (2°), a LOS first
+aligns the heading — the exact rotation about the vertical that brings it onto the baseline,
+applied to the nominal state — and the linear updates start from there (one linear update
+from 20° leaves ~1° of linearisation error and a wrong gyro bias behind).
+
+Robustness: every update is χ²-gated (``gate_prob``). If ``recover_after`` LOS updates in a
+row are rejected with none accepted in between *and their heading offsets agree* (successive
+ones within 2 × ``align_consensus_deg``: scattered ones are wrong detections, not a wrong
+filter) *and the magnetometer does not contradict the heading they imply* (a tracker on the
+wrong deputy is consistent too, 24° off), the
+filter is taken to have locked onto a wrong attitude (e.g. a wrong detection accepted while
+the heading σ was still tens of degrees, or an over-confident initial heading) and the
+attitude covariance is inflated by ``recover_sigma_deg`` and the gyro-bias covariance by the
+gyro's turn-on σ — a wrong heading held against the GNSS for a while has been partly
+"explained" by a wrong gyro bias (recorded in ``recoveries``).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from coopnav.estimation.common import (
+    InitConfig,
+    MagConfig,
+    Stopwatch,
+    correlation_inflation,
+)
+
+__all__ = [
+    "CONFIGS",
+    "METHODS",
+    "LosConfig",
+    "ChiefConfig",
+    "ChiefRun",
+    "LosBuild",
+    "build_los",
+    "mount_inflation",
+    "MOUNT_MEMORY_EPOCHS",
+    "read_track_csv",
+    "run_chief",
+    "estimate",
+    "compare",
+    "monte_carlo",
+    "MonteCarlo",
+    "add_arguments",
+    "estimate_from_args",
+    "compare_from_args",
+]
+
+#: configuration name → overrides of :class:`ChiefConfig` / :class:`LosConfig`
+CONFIGS: dict[str, dict] = {
+    "gnss-ins-mag": {"los_source": "none", "use_mag": True},
+    "los-dgps": {"relpos": "dgps"},
+    "los-cdgps": {"relpos": "cdgps"},
+}
+#: estimation methods of this case (the factor-graph variant registers here when it lands)
+METHODS: tuple[str, ...] = ("ekf",)
+
+_CARR = {"dgps": (0,), "cdgps": (2, 1)}  # accepted carr_soln, best first
+
+
+@dataclass(frozen=True)
+class LosConfig:
+    """How LOS measurements are made.
+
+    Attributes
+    ----------
+    source : {"truth", "vision", "none"}
+        ``truth``: label centroid + Gaussian pixel noise; ``vision``: ``results/track.csv``.
+    relpos : {"cdgps", "dgps"}
+        Relative-position solution used for the baseline.
+    pixel_sigma_px : float
+        σ of the pixel noise added to the labels (truth source), px.
+    seed : int
+        Seed of that noise and of the outlier injection.
+    min_visible_fraction : float
+        Truth source: frames whose target is less visible are skipped (a truncated target's
+        centroid is biased).
+    outlier_frac, outlier_deg : float
+        Share of the LOS replaced by one ``outlier_deg`` off in a random direction (an injected
+        wrong detection, for robustness tests), and that angle.
+    time_sigma_s : float
+        1σ of the frame stamp's error after the nominal offset (offset + jitter), s.
+    mount_sigma_deg : float
+        1σ per axis of the camera mount's residual misalignment after calibration, deg.
+    mount_inflation : float or None
+        Factor on the mount variance in ``R``; None → :func:`mount_inflation`.
+    deputy_tilt_sigma_deg : float
+        1σ of the deputy's tilt, for the residual of its antenna lever arm, deg.
+    relpos_tau_s : mapping
+        Correlation time of the baseline error per ``carr_soln``, s (0: white). The values are
+        those measured on the simulator's baselines (lag-1 autocorrelation 0.99 for code DGPS,
+        0.7 for fixed carrier).
+    rho_interp_sigma_m : float
+        1σ of the Hermite interpolation's own error, m.
+    deputy_vel_sigma : float
+        1σ of the deputy's broadcast velocity when its fix σ is unknown, m/s.
+    max_epoch_gap_s : float
+        Longest baseline gap interpolated across, s.
+    vision_sigma_floor_px : float
+        Vision source: σ added (in quadrature, per axis) to the tracker's pixel covariance, px
+        (0: the tracker's covariance as it is).
+    """
+
+    source: str = "truth"
+    relpos: str = "cdgps"
+    pixel_sigma_px: float = 0.5
+    seed: int = 0
+    min_visible_fraction: float = 0.95
+    outlier_frac: float = 0.0
+    outlier_deg: float = 2.0
+    time_sigma_s: float = 1.2e-3
+    mount_sigma_deg: float = 0.02
+    mount_inflation: float | None = None
+    deputy_tilt_sigma_deg: float = 5.0
+    relpos_tau_s: dict = field(default_factory=lambda: {0: 150.0, 1: 10.0, 2: 3.0})
+    rho_interp_sigma_m: float = 0.003
+    deputy_vel_sigma: float = 0.1
+    max_epoch_gap_s: float = 1.5
+    vision_sigma_floor_px: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.source not in ("truth", "vision", "none"):
+            raise ValueError(f"los: expected 'truth', 'vision' or 'none', got {self.source!r}")
+        if self.relpos not in _CARR:
+            raise ValueError(f"relpos: expected 'cdgps' or 'dgps', got {self.relpos!r}")
+        for name in ("pixel_sigma_px", "time_sigma_s", "mount_sigma_deg", "deputy_tilt_sigma_deg",
+                     "rho_interp_sigma_m", "outlier_deg", "vision_sigma_floor_px"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name}: must be a finite number >= 0, got {v!r}")
+        if not self.pixel_sigma_px > 0.0:
+            raise ValueError("pixel_sigma_px: must be > 0 (the LOS needs a covariance)")
+        if not 0.0 <= self.outlier_frac <= 1.0:
+            raise ValueError(f"outlier_frac: must be in [0, 1], got {self.outlier_frac!r}")
+        if not 0.0 <= self.min_visible_fraction <= 1.0:
+            raise ValueError(f"min_visible_fraction: must be in [0, 1], got {self.min_visible_fraction!r}")
+        if self.mount_inflation is not None and not self.mount_inflation >= 1.0:
+            raise ValueError(f"mount_inflation: must be >= 1 or None, got {self.mount_inflation!r}")
+        if not (self.deputy_vel_sigma > 0.0 and self.max_epoch_gap_s > 0.0):
+            raise ValueError("deputy_vel_sigma, max_epoch_gap_s: must be > 0")
+
+
+@dataclass(frozen=True)
+class ChiefConfig:
+    """One run of the chief filter.
+
+    Attributes
+    ----------
+    name : str
+        Configuration name (reporting).
+    los : LosConfig
+    use_mag : bool
+        Magnetometer heading until the first accepted LOS (throughout with no LOS).
+    mag : MagConfig
+    init : InitConfig
+    gate_prob : float
+        χ² gate probability of every update.
+    engine : {"filterpy", "joseph"}
+        Update engine of the error-state EKF.
+    cov_dt : float
+        Covariance step, s.
+    max_lag : float
+        How late a measurement may arrive and still be applied at its time, s.
+    output_rate_hz : float
+        Rate of the results CSV and of the error statistics.
+    converge_s : float
+        Errors are counted from this long after the start, s.
+    recover_after : int
+        Consecutive LOS rejections (none accepted), successive heading offsets agreeing within
+        2 × ``align_consensus_deg``, that trigger the attitude-covariance inflation; 0 disables
+        it.
+    recover_sigma_deg : float
+        Each attitude axis's σ is raised to at least this then, deg.
+    align_above_deg : float
+        While the heading σ exceeds this, a LOS is first used to align the heading: the exact
+        rotation about the vertical that makes it agree with the baseline, applied to the nominal
+        state (the covariance kept); the following LOS updates then start from a small residual.
+        A single linear update from a 10–30° heading error leaves ~5 % of it (the Jacobian is
+        evaluated 20° off) and a wrong gyro bias behind. 0 disables.
+    align_sigma_deg : float
+        Heading σ after an alignment, deg (the alignment itself is good to ~0.2°: the tilt
+        error and the gyro over the LOS latency).
+    align_consensus_deg : float
+        An alignment needs two LOS (within 5 s) whose heading offsets agree to this, deg; the
+        first of them is held back (``los_held_for_alignment``), so a single wrong detection
+        cannot set the heading. With the magnetometer on, the heading a LOS implies must also
+        be within 3σ of the magnetometer's (one sample's σ, ~5°), else that LOS is not used
+        while the heading is uncertain: a tracker that follows the wrong deputy gives
+        consistent LOS 24° off, which only an independent sensor can expose
+        (``alignments_vetoed_by_mag``).
+    vehicle : str or None
+        The chief's name; None → the flight's vehicle with role ``chief``.
+    """
+
+    name: str = "los-cdgps"
+    los: LosConfig = field(default_factory=LosConfig)
+    use_mag: bool = True
+    mag: MagConfig = field(default_factory=MagConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    gate_prob: float = 0.999
+    engine: str = "filterpy"
+    cov_dt: float = 0.05
+    max_lag: float = 2.5
+    output_rate_hz: float = 10.0
+    converge_s: float = 60.0
+    recover_after: int = 10
+    recover_sigma_deg: float = 2.0
+    align_above_deg: float = 2.0
+    align_sigma_deg: float = 1.0
+    align_consensus_deg: float = 1.0
+    vehicle: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.engine not in ("filterpy", "joseph"):
+            raise ValueError(f"engine: expected 'filterpy' or 'joseph', got {self.engine!r}")
+        if not (math.isfinite(self.converge_s) and self.converge_s >= 0.0):
+            raise ValueError(f"converge_s: must be >= 0 s, got {self.converge_s!r}")
+        if int(self.recover_after) != self.recover_after or self.recover_after < 0:
+            raise ValueError(f"recover_after: must be an integer >= 0, got {self.recover_after!r}")
+        if not (math.isfinite(self.align_above_deg) and self.align_above_deg >= 0.0):
+            raise ValueError(f"align_above_deg: must be >= 0 deg, got {self.align_above_deg!r}")
+        if not (math.isfinite(self.align_consensus_deg) and self.align_consensus_deg > 0.0):
+            raise ValueError(f"align_consensus_deg: must be > 0 deg, got {self.align_consensus_deg!r}")
+        if not (math.isfinite(self.align_sigma_deg) and self.align_sigma_deg > 0.0):
+            raise ValueError(f"align_sigma_deg: must be > 0 deg, got {self.align_sigma_deg!r}")
+        if not (math.isfinite(self.recover_sigma_deg) and self.recover_sigma_deg > 0.0):
+            raise ValueError(f"recover_sigma_deg: must be > 0, got {self.recover_sigma_deg!r}")
+
+    @classmethod
+    def from_name(cls, name: str, **overrides) -> ChiefConfig:
+        """A named configuration of :data:`CONFIGS` with overrides.
+
+        Overrides are :class:`ChiefConfig` fields, or :class:`LosConfig` fields prefixed
+        ``los_`` (``los_source``, ``los_seed`` …) plus ``relpos``.
+        """
+        if name not in CONFIGS:
+            raise ValueError(f"config: expected one of {list(CONFIGS)}, got {name!r}")
+        kw = {**CONFIGS[name], **overrides}
+        los_kw = {}
+        for k in list(kw):
+            if k == "relpos":
+                los_kw["relpos"] = kw.pop(k)
+            elif k.startswith("los_"):
+                los_kw[k[4:]] = kw.pop(k)
+        los = replace(kw.pop("los", LosConfig()), **los_kw)
+        return cls(name=name, los=los, **kw)
+
+
+# ----------------------------------------------------------------------------- LOS inputs
+
+
+_TRACK_FLOATS = ("u", "v", "los_x", "los_y", "los_z", "cov_uu", "cov_uv", "cov_vv", "score")
+
+
+def read_track_csv(path) -> dict[str, np.ndarray]:
+    """Read the vision front-end's ``results/track.csv``.
+
+    Columns (by name; a ``#`` and ``[unit]`` suffixes in the header are ignored, ``timestamp``
+    is read as ``t_ns``): ``t_ns, target, status, method, u, v, los_x, los_y, los_z, cov_uu,
+    cov_uv, cov_vv, score, reason``; empty numeric fields read as NaN. Other columns (the
+    tracker writes more) are kept as text.
+
+    Returns
+    -------
+    dict of arrays (``t_ns`` int64, strings as object arrays, floats).
+
+    Raises
+    ------
+    ValueError
+        Missing file or column, or a field that does not parse (file, line, field).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such file")
+    need = ("t_ns", "target", "status", "u", "v", "los_x", "los_y", "los_z", "cov_uu", "cov_uv", "cov_vv")
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise ValueError(f"{path}:1: empty file (no header)")
+    names = []
+    for h in rows[0]:
+        h = h.strip().lstrip("#").strip()
+        h = h.split("[")[0].strip()
+        names.append("t_ns" if h in ("timestamp", "t_ns") else h)
+    missing = [n for n in need if n not in names]
+    if missing:
+        raise ValueError(f"{path}:1: missing column(s) {missing}")
+    col = {n: i for i, n in enumerate(names)}
+    out: dict[str, list] = {n: [] for n in names}
+    for line, r in enumerate(rows[1:], start=2):
+        if not r or all(not x.strip() for x in r):
+            continue
+        if len(r) != len(names):
+            raise ValueError(f"{path}:{line}: expected {len(names)} fields, got {len(r)}")
+        for n, i in col.items():
+            x = r[i].strip()
+            if n == "t_ns":
+                try:
+                    out[n].append(int(x))
+                except ValueError:
+                    raise ValueError(f"{path}:{line}: field 't_ns': not an integer ({x!r})") from None
+            elif n in _TRACK_FLOATS:
+                try:
+                    out[n].append(float(x) if x else math.nan)
+                except ValueError:
+                    raise ValueError(f"{path}:{line}: field {n!r}: not a number ({x!r})") from None
+            else:  # target, status, method, reason and any other column: kept as text
+                out[n].append(x)
+    res = {}
+    for n, v in out.items():
+        if n == "t_ns":
+            res[n] = np.array(v, dtype=np.int64)
+        elif n in _TRACK_FLOATS:
+            res[n] = np.array(v, dtype=float)
+        else:
+            res[n] = np.array(v, dtype=object)
+    return res
+
+
+def _vision_tracks(flight_dir: Path) -> dict[str, np.ndarray]:
+    path = flight_dir / "results" / "track.csv"
+    if not path.is_file():
+        try:
+            from coopnav.pipeline.track import run_tracker
+        except ImportError as exc:
+            raise ValueError(
+                f"--los vision: {path} is missing and the tracker is not available ({exc}); "
+                "run `coopnav track FLIGHT` first, or use --los truth") from None
+        run_tracker(flight_dir)
+        if not path.is_file():
+            raise ValueError(f"--los vision: the tracker did not write {path}")
+    return read_track_csv(path)
+
+
+#: LOS epochs over which the filter effectively averages the (constant) mount bias when it
+#: treats it as white noise; calibrated by Monte Carlo on ft1 (seeds 100-119, 240 s): with it
+#: the heading σ matches the heading error, mount bias included (docs/chief.md).
+MOUNT_MEMORY_EPOCHS = 2.0
+
+
+def mount_inflation(n_deputies: int, memory_epochs: float = MOUNT_MEMORY_EPOCHS) -> float:
+    """Factor on the mount variance in each LOS's ``R``.
+
+    A constant misalignment ``b`` passes fully into the attitude the LOS observe; a filter that
+    sees it as white noise of variance ``k b²`` averages it over its memory of ``N`` LOS epochs
+    and reports ``≈ k b²/N``: ``k = N`` keeps ``b²`` in the reported covariance. The memory is
+    set by the gyro noise and the LOS rate — measured, not derived (:data:`MOUNT_MEMORY_EPOCHS`).
+    The bias is common to every deputy's LOS of a frame, so ``n`` deputies multiply ``k`` by ``n``.
+
+    Parameters
+    ----------
+    n_deputies : int
+        Deputies the camera tracks (≥ 1).
+    memory_epochs : float
+        ``N``, LOS epochs.
+
+    Returns
+    -------
+    float
+        ≥ 1.
+    """
+    if int(n_deputies) != n_deputies or n_deputies < 1:
+        raise ValueError(f"n_deputies: must be an integer >= 1, got {n_deputies!r}")
+    if not (math.isfinite(memory_epochs) and memory_epochs > 0.0):
+        raise ValueError(f"memory_epochs: must be > 0, got {memory_epochs!r}")
+    return max(1.0, memory_epochs * int(n_deputies))
+
+
+@dataclass(frozen=True)
+class LosBuild:
+    """LOS measurements and what happened to every frame.
+
+    Attributes
+    ----------
+    measurements : list of filters.measurements.LosMeasurement
+    arrival : ndarray (K,)
+        Time each measurement can reach the filter, s.
+    frames : dict
+        Counts per deputy: ``observed`` (frames with a LOS), ``no_baseline`` (no relative
+        position bracketing the frame), ``outliers`` (injected).
+    """
+
+    measurements: list
+    arrival: np.ndarray
+    frames: dict
+
+
+def _relative_epochs(flight, chief: str, deputy: str, relpos: str):
+    """Baseline epochs: t_ns, rho (base NED), cov, carr_soln — best solution per epoch."""
+    names = [(r.base, r.rover) for r in flight.meta.relative]
+    if (chief, deputy) in names:
+        rel, sign = flight.relative(chief, deputy), 1.0
+    elif (deputy, chief) in names:
+        rel, sign = flight.relative(deputy, chief), -1.0
+    else:
+        raise ValueError(f"relative: no relative/{chief}__{deputy}.csv in flight.yaml for the LOS baseline")
+    ok = rel["rel_pos_valid"] == 1
+    best: dict[int, int] = {}
+    rank = {c: i for i, c in enumerate(_CARR[relpos])}
+    for i in np.flatnonzero(ok & np.isin(rel["carr_soln"], _CARR[relpos])):
+        t = int(rel["t_ns"][i])
+        j = best.get(t)
+        if j is None or rank[int(rel["carr_soln"][i])] < rank[int(rel["carr_soln"][j])]:
+            best[t] = i
+    idx = np.array(sorted(best.values(), key=lambda i: rel["t_ns"][i]), dtype=int)
+    t_ns = np.array(rel["t_ns"][idx], dtype=np.int64)
+    rho = sign * np.column_stack([rel["rel_pos_n"][idx], rel["rel_pos_e"][idx], rel["rel_pos_d"][idx]])
+    c = [rel[k][idx] for k in ("cov_nn", "cov_ne", "cov_nd", "cov_ee", "cov_ed", "cov_dd")]
+    cov = np.empty((idx.size, 3, 3))
+    cov[:, 0, 0], cov[:, 0, 1], cov[:, 0, 2] = c[0], c[1], c[2]
+    cov[:, 1, 0], cov[:, 1, 1], cov[:, 1, 2] = c[1], c[3], c[4]
+    cov[:, 2, 0], cov[:, 2, 1], cov[:, 2, 2] = c[2], c[4], c[5]
+    return t_ns, rho, cov, np.array(rel["carr_soln"][idx], dtype=int)
+
+
+def _deputy_velocity(flight, chief: str, deputy: str, t_ns: np.ndarray, default_sigma: float):
+    """Deputy antenna velocity at the epochs, its σ and its arrival time at the chief.
+
+    From the data link (``links/<deputy>__<chief>.csv``, payload valid at the epoch) when it
+    carries velocity, else from the deputy's own fix; arrival = link receive time, else the
+    epoch itself.
+    """
+    M = t_ns.size
+    v = np.full((M, 3), np.nan)
+    arrival = t_ns * 1e-9
+    sigma = np.full(M, default_sigma)
+    if "gnss0" in flight.vehicle(deputy).sensors and (flight.root / deputy / "gnss0" / "fix.csv").is_file():
+        fx = flight.table(deputy, "gnss0/fix")
+        i = np.clip(np.searchsorted(fx["t_ns"], t_ns), 0, fx["t_ns"].size - 1)
+        hit = fx["t_ns"][i] == t_ns
+        v[hit] = np.column_stack([fx["v_n"][i], fx["v_e"][i], fx["v_d"][i]])[hit]
+        sigma[hit] = fx["sigma_vel"][i][hit]
+    if any(k.src == deputy and k.dst == chief for k in flight.meta.links):
+        ln = flight.link(deputy, chief)
+        order = np.argsort(ln["valid_t_ns"], kind="stable")
+        vt = ln["valid_t_ns"][order]
+        i = np.clip(np.searchsorted(vt, t_ns), 0, max(vt.size - 1, 0))
+        if vt.size:
+            hit = vt[i] == t_ns
+            arrival = np.where(hit, ln["t_ns"][order][i] * 1e-9, arrival)
+            lv = np.column_stack([ln["v_n"], ln["v_e"], ln["v_d"]])[order][i]
+            use = hit & np.all(np.isfinite(lv), axis=1)
+            v[use] = lv[use]
+    return v, sigma, arrival
+
+
+def _los_observations(flight, chief: str, deputy: str, cfg: LosConfig, camera, rng, tracks):
+    """(t_ns, uv (K, 2), los_c (K, 3), cov3 (K, 3, 3)) of the frames where the deputy is seen.
+
+    Shared with :mod:`coopnav.estimation.son` (keep the signature): ``cfg`` needs ``source``,
+    ``pixel_sigma_px``, ``min_visible_fraction`` (and optionally ``vision_sigma_floor_px``).
+    """
+    if cfg.source == "truth":
+        lab = flight.labels(chief)
+        m = (lab["target"] == deputy) & (lab["in_fov"] == 1) & np.isfinite(lab["u"]) \
+            & (lab["visible_fraction"] >= cfg.min_visible_fraction)
+        t_ns = np.array(lab["t_ns"][m], dtype=np.int64)
+        uv = np.column_stack([lab["u"][m], lab["v"][m]])
+        uv = uv + cfg.pixel_sigma_px * rng.standard_normal(uv.shape)
+        cov_uv = np.broadcast_to(np.eye(2) * cfg.pixel_sigma_px**2, (t_ns.size, 2, 2))
+        los = camera.unproject(uv) if t_ns.size else np.zeros((0, 3))
+    else:  # vision
+        tr = tracks
+        status = np.array([str(s).strip().lower() for s in tr["status"]], dtype=object)
+        los = np.column_stack([tr["los_x"], tr["los_y"], tr["los_z"]])
+        cov_uv = np.stack([np.column_stack([tr["cov_uu"], tr["cov_uv"]]),
+                           np.column_stack([tr["cov_uv"], tr["cov_vv"]])], axis=1)
+        m = (tr["target"] == deputy) & np.isin(status, ("detected", "tracked")) \
+            & np.all(np.isfinite(los), axis=1) & np.all(np.isfinite(cov_uv.reshape(-1, 4)), axis=1) \
+            & np.isfinite(tr["u"]) & np.isfinite(tr["v"])
+        t_ns = np.array(tr["t_ns"][m], dtype=np.int64)
+        uv = np.column_stack([tr["u"][m], tr["v"][m]])
+        los = los[m] / np.linalg.norm(los[m], axis=1, keepdims=True)
+        cov_uv = cov_uv[m]
+        floor = float(getattr(cfg, "vision_sigma_floor_px", 0.0))  # (the son's config may lack it)
+        if floor > 0.0:  # the tracker's covariance, bounded below
+            cov_uv = cov_uv + np.eye(2) * floor**2
+        det = cov_uv[:, 0, 0] * cov_uv[:, 1, 1] - cov_uv[:, 0, 1] ** 2
+        good = (cov_uv[:, 0, 0] > 0) & (det > 0)
+        t_ns, uv, los, cov_uv = t_ns[good], uv[good], los[good], cov_uv[good]
+    cov3 = camera.los_covariance(uv, cov_uv) if t_ns.size else np.zeros((0, 3, 3))
+    return t_ns, uv, los, np.asarray(cov3)
+
+
+def build_los(flight, chief: str, imu, fixes, cfg: LosConfig, *, tracks=None) -> LosBuild:
+    """Every LOS measurement of the flight (all deputies), with its arrival time.
+
+    Parameters
+    ----------
+    flight : coopnav.io.Flight
+    chief : str
+    imu : coopnav.estimation.common.ImuData
+        The chief's gyro gives the rotation rate for the timing term.
+    fixes : coopnav.estimation.common.GnssFixes
+        The chief's fixes: velocity for the baseline rate, position for the local vertical.
+    cfg : LosConfig
+    tracks : dict, optional
+        Parsed ``track.csv`` (vision source; read when not given).
+
+    Returns
+    -------
+    LosBuild
+    """
+    from coopnav.geodesy import C_en_at
+    from filters import so3
+    from filters.measurements import LosMeasurement, tangent_basis
+
+    if cfg.source == "none":
+        return LosBuild([], np.zeros(0), {})
+    v_chief = flight.vehicle(chief)
+    if "cam0" not in v_chief.sensors:
+        raise ValueError(f"vehicle {chief!r}: no cam0, no LOS")
+    deputies = list(v_chief.targets)
+    if not deputies:
+        raise ValueError(f"vehicle {chief!r}: no targets in flight.yaml, no LOS")
+    if cfg.source == "vision" and tracks is None:
+        tracks = _vision_tracks(flight.root)
+    camera = flight.camera(chief)
+    cam_yaml = flight.sensor_yaml(chief, "cam0")
+    T = np.asarray(cam_yaml["T_BS"], dtype=float)
+    C_bc, r_cam_b = T[:3, :3], T[:3, 3]
+    lever_b = r_cam_b - fixes.lever_arm_b
+    t_off = float(cam_yaml.get("time_offset_s", 0.0))
+    rate = float(cam_yaml["rate_hz"])
+    C_ne = flight.meta.origin.C_en.T
+    rng = np.random.default_rng(cfg.seed)
+    k_m = cfg.mount_inflation if cfg.mount_inflation is not None else mount_inflation(len(deputies))
+    R_mount = math.radians(cfg.mount_sigma_deg) ** 2 * k_m * np.eye(2)
+    tilt = math.radians(cfg.deputy_tilt_sigma_deg)
+    meas, arrival, frames = [], [], {}
+    for dep in deputies:
+        t_e, rho_b, cov_b, carr = _relative_epochs(flight, chief, dep, cfg.relpos)
+        # local vertical: base-antenna NED → n, with the chief's fix position at the epoch
+        j = np.clip(np.searchsorted(fixes.t_ns, t_e), 0, fixes.t_ns.size - 1)
+        C_nnb = C_ne @ C_en_at(np.radians(fixes.lat_deg[j]), np.radians(fixes.lon_deg[j]))
+        rho = np.einsum("nij,nj->ni", C_nnb, rho_b)
+        cov = np.einsum("nij,njk,nlk->nil", C_nnb, cov_b, C_nnb)
+        dt_frames = 1.0 / rate
+        k_rho = np.array([correlation_inflation(dt_frames, cfg.relpos_tau_s.get(int(c), 0.0)) for c in carr])
+        cov = cov * k_rho[:, None, None]
+        v_c, found_c = fixes.velocity_at_epochs(t_e)
+        ic = np.clip(np.searchsorted(fixes.t_ns, t_e), 0, fixes.t_ns.size - 1)
+        sig_vc = np.where(found_c, fixes.sigma_v[ic], np.nan)
+        v_d, sig_vd, arr_e = _deputy_velocity(flight, chief, dep, t_e, cfg.deputy_vel_sigma)
+        rho_dot = v_d - v_c
+        var_rd = sig_vc**2 + sig_vd**2
+        # the deputy's visual centre: its antenna lever arm, deputy assumed level
+        r_d = np.asarray(flight.sensor_yaml(dep, "gnss0")["antenna_lever_arm_b"], dtype=float) \
+            if "gnss0" in flight.vehicle(dep).sensors else np.zeros(3)
+        off_n = np.array([0.0, 0.0, r_d[2]])
+        rxy = float(np.hypot(r_d[0], r_d[1]))
+        var_off = np.diag([rxy**2 / 2 + (r_d[2] * tilt) ** 2] * 2 + [(rxy * tilt) ** 2])
+        t_ns, _uv, los, cov3 = _los_observations(flight, chief, dep, cfg, camera, rng, tracks)
+        t_f = t_ns * 1e-9 + t_off
+        te = t_e * 1e-9
+        k = np.searchsorted(te, t_f, side="right") - 1
+        n_obs, n_nobase, n_out = 0, 0, 0
+        for f in range(t_f.size):
+            kk = k[f]
+            if kk < 0 or kk + 1 >= te.size:
+                n_nobase += 1
+                continue
+            h = te[kk + 1] - te[kk]
+            if h > cfg.max_epoch_gap_s or not np.all(np.isfinite(rho_dot[kk:kk + 2])):
+                n_nobase += 1
+                continue
+            s = (t_f[f] - te[kk]) / h
+            h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+            h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+            rho_f = h00 * rho[kk] + h10 * h * rho_dot[kk] + h01 * rho[kk + 1] + h11 * h * rho_dot[kk + 1]
+            # baseline errors of neighbouring epochs are positively correlated: the weighted
+            # sum of covariances bounds the interpolated one
+            R_rho = h00 * cov[kk] + h01 * cov[kk + 1]
+            R_rho = R_rho + np.eye(3) * ((h10 * h) ** 2 * var_rd[kk] + (h11 * h) ** 2 * var_rd[kk + 1]
+                                         + cfg.rho_interp_sigma_m**2) + var_off
+            rho_f = rho_f - off_n
+            u = los[f]
+            B = tangent_basis(u)
+            R2 = B.T @ cov3[f] @ B
+            if cfg.time_sigma_s > 0.0:
+                w_c = C_bc.T @ imu.gyro_at(t_f[f])
+                g = B.T @ np.cross(u, w_c)
+                R2 = R2 + cfg.time_sigma_s**2 * np.outer(g, g)
+            R2 = R2 + R_mount
+            if cfg.outlier_frac > 0.0 and rng.random() < cfg.outlier_frac:
+                phi = rng.uniform(0.0, 2.0 * math.pi)
+                axis = B @ np.array([math.cos(phi), math.sin(phi)])
+                u = so3.exp(math.radians(cfg.outlier_deg) * axis) @ u
+                u = u / np.linalg.norm(u)
+                B2 = tangent_basis(u)
+                R2 = B2.T @ (B @ R2 @ B.T) @ B2  # the same (nominal) covariance, new basis
+                n_out += 1
+            meas.append(LosMeasurement(t=float(t_f[f]), los_c=u, R_los=R2, rho_n=rho_f, R_rho=R_rho,
+                                       C_bc=C_bc, source=dep, lever_arm_b=lever_b))
+            arrival.append(max(float(t_ns[f] * 1e-9), float(arr_e[kk + 1])))
+            n_obs += 1
+        frames[dep] = {"observed": n_obs, "no_baseline": n_nobase, "outliers": n_out}
+    return LosBuild(meas, np.array(arrival, dtype=float), frames)
+
+
+# -------------------------------------------------------------------------------- the run
+
+
+@dataclass(frozen=True, eq=False)
+class ChiefRun:
+    """Result of :func:`run_chief`.
+
+    Attributes
+    ----------
+    t_ns : ndarray (M,) int64
+        Output stamps.
+    estimates : filters.errorstate.Estimates
+    layout : filters.errorstate.StateLayout
+    metrics : dict
+        :func:`coopnav.estimation.common.error_metrics` (with ``series``).
+    summary : dict
+        The figures of merit (JSON-ready, no arrays).
+    counts : dict
+        Used/rejected per measurement kind and ``kind:tag``.
+    nis_log : list of filters.errorstate.NisRecord
+    """
+
+    t_ns: np.ndarray
+    estimates: object
+    layout: object
+    metrics: dict
+    summary: dict
+    counts: dict
+    nis_log: list
+
+
+def _chief_name(flight, name: str | None) -> str:
+    if name is not None:
+        flight.vehicle(name)
+        return name
+    chiefs = [v.name for v in flight.meta.vehicles if v.role == "chief"]
+    if len(chiefs) != 1:
+        raise ValueError(f"flight.yaml: expected exactly one vehicle with role 'chief', found {chiefs}; "
+                         "name it with vehicle=")
+    return chiefs[0]
+
+
+def _body_rotation(imu, t0: float, t1: float, b_g) -> np.ndarray:
+    """``ΔC`` with ``C_nb(t1) ≈ C_nb(t0) ΔC``: the bias-corrected gyro integrated from t0 to t1
+    (the earth rate, 7e-5 rad/s, is neglected over the fraction of a second this spans)."""
+    from filters import so3
+
+    if t1 <= t0:
+        return np.eye(3)
+    i0, i1 = np.searchsorted(imu.t, [t0, t1])
+    ts = np.concatenate([[t0], imu.t[i0:i1], [t1]])
+    w = np.vstack([imu.gyro_at(t0), imu.w_b[i0:i1], imu.gyro_at(t1)]) - np.asarray(b_g)
+    phi = 0.5 * (w[1:] + w[:-1]) * np.diff(ts)[:, None]
+    C = np.eye(3)
+    for p in phi:
+        C = C @ so3.exp(p)
+    return C
+
+
+def _los_heading_offset(C_nb: np.ndarray, m) -> float:
+    """Rotation about the vertical (rad) that brings the measured LOS onto the baseline.
+
+    ``ψ(ρ') − ψ(C_nb C_bc u)`` with ``ρ' = ρ − C_nb r`` (camera → deputy) and ``ψ`` the azimuth;
+    exact for a pure heading error, whatever its size, but for the camera lever arm ``r`` that
+    turns with it (< 0.01° for 30° at 80 m).
+    """
+    u_n = C_nb @ (m.C_bc @ m.los_c)
+    rho = m.rho_n - C_nb @ m.lever_arm_b
+    d = math.atan2(rho[1], rho[0]) - math.atan2(u_n[1], u_n[0])
+    return math.remainder(d, 2.0 * math.pi)
+
+
+def _mag_agrees(mag_check, t: float, yaw: float, n_sigma: float = 3.0) -> bool:
+    """Whether a heading is within ``n_sigma`` of the magnetometer's at ``t`` (True without one)."""
+    if mag_check is None:
+        return True
+    t_m, yaw_m, sig_m = mag_check
+    i = int(np.argmin(np.abs(t_m - t)))
+    if abs(t_m[i] - t) > 2.0:
+        return True
+    return abs(math.remainder(yaw - yaw_m[i], 2.0 * math.pi)) <= n_sigma * sig_m[i]
+
+
+def _merge_counts(total: dict, counts: dict) -> None:
+    for k, v in counts.items():
+        t = total.setdefault(k, {"used": 0, "rejected": 0})
+        t["used"] += v["used"]
+        t["rejected"] += v["rejected"]
+
+
+def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -> ChiefRun:
+    """Run the chief filter over a flight.
+
+    Parameters
+    ----------
+    flight_dir : path-like or coopnav.io.Flight
+    config : ChiefConfig
+    tracks : dict, optional
+        Parsed ``track.csv`` for ``los.source == "vision"``.
+
+    Returns
+    -------
+    ChiefRun
+    """
+    from coopnav.estimation import common as cm
+    from coopnav.io import Flight
+    from filters import so3
+    from filters.errorstate import ErrorStateEKF, Estimates, StateLayout
+    from filters.measurements import LosMeasurement, MagHeading
+
+    with Stopwatch() as sw_load:
+        flight = flight_dir if isinstance(flight_dir, Flight) else Flight.open(flight_dir)
+        chief = _chief_name(flight, config.vehicle)
+        imu = cm.load_imu(flight, chief)
+        fixes = cm.load_gnss_fixes(flight, chief)
+        ahrs = cm.ahrs_attitude(flight, chief)
+        truth = cm.load_truth(flight, chief)
+        env, ecef = cm.environment(flight)
+        if config.los.source == "vision" and tracks is None:
+            tracks = _vision_tracks(flight.root)
+    layout = StateLayout()
+    with Stopwatch() as sw_run:
+        meas = cm.gnss_measurements(fixes)
+        arrival = [m.t for m in meas]
+        n_mag = 0
+        mag_check = None  # (t, yaw, σ of one sample) for the integrity check of alignments
+        if config.use_mag and "mag0" in flight.vehicle(chief).sensors:
+            mags = cm.mag_headings(flight, chief, config.mag, ahrs=ahrs)
+            meas += mags
+            arrival += [m.t for m in mags]
+            n_mag = len(mags)
+            if mags:
+                k = correlation_inflation(1.0 / config.mag.rate_hz, config.mag.disturbance_tau_s)
+                var_d = math.radians(config.mag.disturbance_sigma_deg) ** 2
+                sig = np.sqrt(np.maximum(np.array([m.sigma for m in mags]) ** 2 - var_d * (k - 1.0), var_d))
+                mag_check = (np.array([m.t for m in mags]), np.array([m.yaw for m in mags]), sig)
+        los = build_los(flight, chief, imu, fixes, config.los, tracks=tracks)
+        meas += los.measurements
+        arrival = np.concatenate([np.asarray(arrival, dtype=float), los.arrival])
+        state0, P0, t0 = cm.initial_state(imu, fixes, ahrs, config.init, layout)
+        t_out_ns = cm.output_times(imu, t0, config.output_rate_hz)
+
+        def new_filter(state, P, t):
+            f = ErrorStateEKF(state, P, t, env, imu.noise, layout=layout, ecef=ecef, gate_prob=config.gate_prob,
+                              cov_dt=config.cov_dt, max_lag=config.max_lag, engine=config.engine)
+            i0 = max(0, int(np.searchsorted(imu.t, t, side="right")) - 1)
+            f.add_imu_block(imu.t[i0:], imu.w_b[i0:], imu.f_b[i0:])
+            return f
+
+        ekf = new_filter(state0, P0, t0)
+        order = np.argsort(arrival, kind="stable")
+        t_last = float(imu.t[-1])
+        M, n = t_out_ns.size, layout.dim
+        out = {k: np.empty((M, d)) for k, d in (("p_n", 3), ("v_n", 3), ("q_nb", 4), ("b_g", 3), ("b_a", 3),
+                                                 ("clock", 2))}
+        Ps = np.empty((M, n, n))
+        counts: dict = {}
+        nis_log: list = []
+        too_late: dict = {}
+        late_replayed = 0
+        recoveries: list[float] = []
+        alignments: list[tuple[float, float]] = []
+
+        def flush():  # keep the books of a filter instance that is being replaced
+            nonlocal late_replayed
+            _merge_counts(counts, ekf.counts)
+            nis_log.extend(ekf.nis_log)
+            late_replayed += ekf.late_replayed
+            for key, c in ekf.too_late.items():
+                too_late[key] = too_late.get(key, 0) + c
+
+        i_yaw = layout.att.start + 2  # δθ_D: the heading error
+        pending, held = None, 0  # LOS waiting for a second one to agree on the alignment
+        mag_vetoed = 0
+        rejected_offsets: list[float] = []  # heading offsets of the current rejection streak
+        los_on = False
+        mag_used = mag_skipped = 0
+        streak = 0
+        j = 0
+        t_out = t_out_ns * 1e-9
+        for k_out, to in enumerate(t_out):
+            while j < order.size and arrival[order[j]] <= to:
+                m = meas[order[j]]
+                j += 1
+                if m.t > t_last + 1e-9:
+                    too_late["beyond_imu"] = too_late.get("beyond_imu", 0) + 1
+                    continue
+                if isinstance(m, MagHeading):
+                    if los_on:
+                        mag_skipped += 1
+                        continue
+                    mag_used += 1
+                if isinstance(m, LosMeasurement) and config.align_above_deg > 0.0:
+                    st, P = ekf.estimate_at(ekf.t)
+                    sig_yaw = math.sqrt(P[i_yaw, i_yaw])
+                    if sig_yaw > math.radians(config.align_above_deg):
+                        # the attitude at the exposure: the current one rotated back by the gyro
+                        C_m = st.C_nb @ _body_rotation(imu, m.t, ekf.t, st.b_g).T
+                        dpsi = _los_heading_offset(C_m, m)
+                        if abs(dpsi) <= 5.0 * sig_yaw:
+                            if not _mag_agrees(mag_check, m.t, float(so3.dcm_to_euler(C_m)[2]) + dpsi):
+                                # the heading this LOS implies contradicts the magnetometer by
+                                # > 3σ (e.g. a tracker on the wrong deputy: 24° off): not used
+                                mag_vetoed += 1
+                                continue
+                            # two LOS in a row must agree: one wrong detection cannot align
+                            if pending is None or m.t - pending[0] > 5.0 or \
+                                    abs(math.remainder(dpsi - pending[1], 2.0 * math.pi)) > \
+                                    math.radians(config.align_consensus_deg):
+                                pending = (m.t, dpsi)
+                                held += 1
+                                continue
+                            pending = None
+                            # heading alignment: the exact rotation about the vertical, then
+                            # linear updates from a small residual; the heading variance is
+                            # scaled down to align_sigma_deg (congruence: P stays SPD)
+                            flush()
+                            alignments.append((ekf.t, math.degrees(dpsi)))
+                            C = so3.euler_to_dcm(0.0, 0.0, dpsi) @ st.C_nb
+                            D = np.ones(layout.dim)
+                            D[i_yaw] = min(1.0, math.radians(config.align_sigma_deg) / sig_yaw)
+                            ekf = new_filter(st.replace(q_nb=so3.dcm_to_quat(C)), P * np.outer(D, D), ekf.t)
+                            streak, los_on = 0, True
+                            continue
+                r = ekf.update(m)
+                if isinstance(m, LosMeasurement) and r.dof:
+                    if r.accepted:
+                        streak, los_on = 0, True
+                        rejected_offsets.clear()
+                    else:
+                        streak += 1
+                        yaw_m = 0.0
+                        if config.recover_after:
+                            st_now = ekf.estimate_at(ekf.t)[0]
+                            C_m = st_now.C_nb @ _body_rotation(imu, m.t, ekf.t, st_now.b_g).T
+                            yaw_m = float(so3.dcm_to_euler(C_m)[2])
+                            rejected_offsets.append(_los_heading_offset(C_m, m))
+                            del rejected_offsets[:-config.recover_after]
+                        # a lock-out shows as rejected LOS that agree among themselves (the
+                        # filter is off); scattered ones are wrong detections (the tracker is)
+                        # (the filter drifts while locked out: successive offsets are compared)
+                        jump = max((abs(math.remainder(b - a, 2.0 * math.pi))
+                                    for a, b in zip(rejected_offsets, rejected_offsets[1:])), default=0.0)
+                        if config.recover_after and streak >= config.recover_after and \
+                                jump <= 2.0 * math.radians(config.align_consensus_deg) and \
+                                _mag_agrees(mag_check, m.t, yaw_m + float(np.median(rejected_offsets))):
+                            # (and the magnetometer does not contradict the heading they imply)
+                            st, P = ekf.estimate_at(ekf.t)
+                            P = P.copy()
+                            # topped up to recover_sigma_deg, not added: repeated recoveries must
+                            # not open the gate to a consistently wrong track
+                            ia = np.arange(layout.att.start, layout.att.stop)
+                            P[ia, ia] = np.maximum(P[ia, ia], math.radians(config.recover_sigma_deg) ** 2)
+                            # a wrong attitude has been "explained" by a wrong gyro bias too
+                            P[layout.bg, layout.bg] += imu.gyro_bias_sigma**2 * np.eye(3)
+                            flush()
+                            recoveries.append(ekf.t)
+                            ekf = new_filter(st, P, ekf.t)
+                            streak = 0
+                            rejected_offsets.clear()
+            st, P = ekf.estimate_at(to)
+            out["p_n"][k_out], out["v_n"][k_out], out["q_nb"][k_out] = st.p_n, st.v_n, st.q_nb
+            out["b_g"][k_out], out["b_a"][k_out] = st.b_g, st.b_a
+            out["clock"][k_out] = (st.clock_bias_m, st.clock_drift_mps)
+            Ps[k_out] = P
+        flush()
+        est = Estimates(t=t_out.copy(), P=Ps, **out)
+    metrics = cm.error_metrics(t_out_ns, est, truth, layout, config.converge_s)
+    duration = float(t_out[-1] - t_out[0]) if t_out.size else 0.0
+    los_c = counts.get("los", {"used": 0, "rejected": 0})
+    summary = {k: v for k, v in metrics.items() if k != "series"}
+    summary.update({
+        "los_used": los_c["used"],
+        "los_rejected": los_c["rejected"],
+        "converge_s": config.converge_s,
+        "runtime_s": sw_run.wall,
+        "realtime_factor": duration / sw_run.wall if sw_run.wall > 0 else float("inf"),
+        "cpu_s": sw_run.cpu,
+        "load_s": sw_load.wall,
+        "duration_s": duration,
+        "config": config.name,
+        "los": config.los.source,
+        "relpos": config.los.relpos if config.los.source != "none" else None,
+        "mag": config.use_mag,
+        "mag_used": mag_used,
+        "mag_skipped": mag_skipped,
+        "mag_available": n_mag,
+        "los_frames": los.frames,
+        "counts": counts,
+        "late_replayed": late_replayed,
+        "too_late": too_late,
+        "recoveries": len(recoveries),
+        "alignments": len(alignments),
+        "los_held_for_alignment": held,
+        "alignments_vetoed_by_mag": mag_vetoed,
+        "alignment_deg": [a for _, a in alignments],
+        "recovery_times_s": recoveries,
+        "engine": config.engine,
+        "seed": config.los.seed,
+    })
+    final_sig = np.degrees(np.sqrt(np.diag(Ps[-1][layout.att, layout.att]))) if M else np.full(3, np.nan)
+    summary["final_sigma_att_deg"] = final_sig.tolist()
+    return ChiefRun(t_out_ns, est, layout, metrics, summary, counts, nis_log)
+
+
+@dataclass(frozen=True, eq=False)
+class MonteCarlo:
+    """Result of :func:`monte_carlo`.
+
+    Attributes
+    ----------
+    t : ndarray (M,)
+        Common epochs, s from the start.
+    nees : ndarray (N, M)
+        Attitude NEES of every run at every epoch (χ²(3) when consistent).
+    err_deg : ndarray (N, M, 3)
+        Roll, pitch, heading errors, deg.
+    sigma_deg : ndarray (N, M, 3)
+        Filter 1σ of δθ_n (N, E tilt; D heading), deg.
+    report : filters.consistency.ConsistencyReport
+        Average NEES per epoch with its 95 % band for N runs.
+    summaries : list of dict
+        Each run's summary.
+    seeds : list of int
+    """
+
+    t: np.ndarray
+    nees: np.ndarray
+    err_deg: np.ndarray
+    sigma_deg: np.ndarray
+    report: object
+    summaries: list
+    seeds: list
+
+
+def monte_carlo(preset: str, seeds, workdir, config: ChiefConfig = ChiefConfig(), *, duration_s: float | None = None,
+                epoch_dt: float = 1.0, t_min: float = 0.0, keep: bool = False) -> MonteCarlo:
+    """Attitude NEES of the chief filter over simulated flights, one per seed.
+
+    Each seed simulates a geometry-only flight of ``preset`` into ``workdir`` (deleted after
+    its run unless ``keep``), runs ``config`` with ``los.seed`` = the flight seed, and samples
+    the attitude error and covariance every ``epoch_dt`` from ``t_min``.
+
+    Parameters
+    ----------
+    preset : str
+        Scenario preset (``ft1`` …) or file.
+    seeds : iterable of int
+    workdir : path-like
+    config : ChiefConfig
+    duration_s : float, optional
+        Flight duration override, s.
+    epoch_dt, t_min : float
+        Epoch spacing and first epoch, s.
+    keep : bool
+        Keep the simulated flights.
+
+    Returns
+    -------
+    MonteCarlo
+    """
+    import shutil
+
+    from coopnav.sim.simulate import simulate_flight
+    from filters.consistency import nees_report
+
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("seeds: at least one")
+    workdir = Path(workdir)
+    nees_l, err_l, sig_l, P_l, dth_l, sums, t_ref = [], [], [], [], [], [], None
+    for seed in seeds:
+        out = workdir / f"{Path(str(preset)).stem}_s{seed}"
+        simulate_flight(preset, out, seed=seed, duration_s=duration_s, images=False, progress=False, overwrite=True)
+        cfg = replace(config, los=replace(config.los, seed=seed))
+        run = run_chief(out, cfg)
+        if not keep:
+            shutil.rmtree(out, ignore_errors=True)
+        s = run.metrics["series"]
+        t = s["t"] - s["t"][0]
+        grid = np.arange(t_min, t[-1] + 1e-9, epoch_dt)
+        idx = np.clip(np.searchsorted(t, grid - 1e-6), 0, t.size - 1)
+        if t_ref is None:
+            t_ref = t[idx]
+        n = min(len(t_ref), idx.size)
+        t_ref, idx = t_ref[:n], idx[:n]
+        nees_l = [a[:n] for a in nees_l] + [s["nees_att"][idx]]
+        err_l = [a[:n] for a in err_l] + [np.degrees(s["err_euler"][idx])]
+        sig_l = [a[:n] for a in sig_l] + [np.degrees(s["sigma_att"][idx])]
+        P_l = [a[:n] for a in P_l] + [run.estimates.P[idx][:, run.layout.att, run.layout.att]]
+        dth_l = [a[:n] for a in dth_l] + [s["dtheta"][idx]]
+        sums.append(run.summary)
+    report = nees_report(np.stack(dth_l), np.stack(P_l))
+    return MonteCarlo(t=t_ref, nees=np.stack(nees_l), err_deg=np.stack(err_l), sigma_deg=np.stack(sig_l),
+                      report=report, summaries=sums, seeds=seeds)
+
+
+# ------------------------------------------------------------------------------ CLI glue
+
+
+def _config_from_options(config_name: str, opts: dict, flight) -> ChiefConfig:
+    los_source = opts.get("los")
+    if los_source in (None, "auto"):
+        los_source = "vision" if flight.meta.images else "truth"
+    overrides: dict = {}
+    if config_name != "gnss-ins-mag":
+        overrides["los_source"] = los_source
+    seed = opts.get("seed")
+    if seed is None:
+        seed = flight.meta.seed if flight.meta.seed is not None else 0
+    overrides["los_seed"] = int(seed)
+    for opt, key in (("pixel_sigma", "los_pixel_sigma_px"), ("outlier_frac", "los_outlier_frac"),
+                     ("outlier_deg", "los_outlier_deg")):
+        if opts.get(opt) is not None:
+            overrides[key] = float(opts[opt])
+    for opt, key in (("engine", "engine"), ("gate_prob", "gate_prob"), ("output_rate", "output_rate_hz"),
+                     ("converge_s", "converge_s")):
+        if opts.get(opt) is not None:
+            overrides[key] = opts[opt]
+    if opts.get("no_mag"):
+        overrides["use_mag"] = False
+    if opts.get("init_yaw_deg") is not None:
+        overrides["init"] = InitConfig(yaw_deg=float(opts["init_yaw_deg"]))
+    return ChiefConfig.from_name(config_name, **overrides)
+
+
+def _write_outputs(flight_dir: Path, run: ChiefRun, method: str, stem: str) -> dict:
+    from coopnav.estimation.common import write_results_csv
+
+    path = write_results_csv(flight_dir / "results" / f"{stem}.csv", run.t_ns, run.estimates, run.layout)
+    return {"results_csv": str(path)}
+
+
+def estimate(flight_dir, method: str = "ekf", **opts) -> dict:
+    """``coopnav estimate FLIGHT --case chief``: run one configuration, write the results CSV.
+
+    Parameters
+    ----------
+    flight_dir : path-like
+    method : str
+        One of :data:`METHODS`.
+    **opts
+        CLI options: ``config`` (default from ``relpos``: ``los-cdgps``/``los-dgps``, or
+        ``gnss-ins-mag``), ``los``, ``relpos``, ``no_mag``, ``seed``, ``pixel_sigma``,
+        ``outlier_frac``, ``outlier_deg``, ``engine``, ``gate_prob``, ``output_rate``,
+        ``converge_s``, ``init_yaw_deg``, ``out`` (CSV path).
+
+    Returns
+    -------
+    dict
+        The summary (keys of :func:`coopnav.estimation.common.summary_keys` and more).
+    """
+    from coopnav.io import Flight
+
+    if method not in METHODS:
+        raise ValueError(f"--method: case 'chief' has methods {list(METHODS)}, got {method!r}")
+    flight_dir = Path(flight_dir)
+    flight = Flight.open(flight_dir)
+    name = opts.get("config")
+    if name is None:
+        name = "los-dgps" if opts.get("relpos") == "dgps" else "los-cdgps"
+    elif opts.get("relpos") is not None and CONFIGS.get(name, {}).get("relpos", opts["relpos"]) != opts["relpos"]:
+        raise ValueError(f"--relpos {opts['relpos']} contradicts --config {name}")
+    cfg = _config_from_options(name, opts, flight)
+    run = run_chief(flight, cfg)
+    out = opts.get("out")
+    if out is not None:
+        from coopnav.estimation.common import write_results_csv
+
+        paths = {"results_csv": str(write_results_csv(out, run.t_ns, run.estimates, run.layout))}
+    else:
+        paths = _write_outputs(flight_dir, run, method, f"chief_{method}")
+    return {"case": "chief", "method": method, **run.summary, **paths}
+
+
+def compare(flight_dir, methods=None, configs=None, **opts) -> list[dict]:
+    """``coopnav compare FLIGHT --case chief``: one row per (method, config).
+
+    Each row has the summary keys plus ``method`` and ``config``; each run also writes
+    ``results/chief_<method>_<config>.csv``.
+    """
+    from coopnav.io import Flight
+
+    flight_dir = Path(flight_dir)
+    flight = Flight.open(flight_dir)
+    methods = list(methods or METHODS)
+    configs = list(configs or CONFIGS)
+    for m in methods:
+        if m not in METHODS:
+            raise ValueError(f"--methods: case 'chief' has methods {list(METHODS)}, got {m!r}")
+    for c in configs:
+        if c not in CONFIGS:
+            raise ValueError(f"--configs: expected names from {list(CONFIGS)}, got {c!r}")
+    rows = []
+    for method in methods:
+        for name in configs:
+            o = dict(opts)
+            o.pop("relpos", None)
+            cfg = _config_from_options(name, o, flight)
+            run = run_chief(flight, cfg)
+            paths = _write_outputs(flight_dir, run, method, f"chief_{method}_{name}")
+            rows.append({"method": method, "config": name, **run.summary, **paths})
+    return rows
+
+
+def add_arguments(estimate_parser, compare_parser) -> None:
+    """Flags of ``--case chief`` (the common ones are defined by :mod:`coopnav.commands.estimate`)."""
+    ge = estimate_parser.add_argument_group("--case chief")
+    ge.add_argument("--relpos", choices=("cdgps", "dgps"), default=None,
+                    help="relative-position solution for the LOS baseline (default cdgps)")
+    ge.add_argument("--config", choices=tuple(CONFIGS), default=None,
+                    help="named configuration instead of --relpos (gnss-ins-mag: no LOS)")
+    gc = compare_parser.add_argument_group("--case chief")
+    gc.add_argument("--configs", nargs="+", default=None, choices=tuple(CONFIGS),
+                    help="configurations to compare (default all)")
+    for g in (ge, gc):
+        g.add_argument("--no-mag", action="store_true", help="never use the magnetometer heading")
+        g.add_argument("--pixel-sigma", type=float, default=None,
+                       help="--los truth: pixel noise added to the labels, px (default 0.5)")
+        g.add_argument("--outlier-frac", type=float, default=None,
+                       help="share of LOS replaced by a wrong one (robustness test; default 0)")
+        g.add_argument("--outlier-deg", type=float, default=None, help="error of those LOS, deg (default 2)")
+        g.add_argument("--init-yaw-deg", type=float, default=None, help="initial heading override, deg")
+        g.add_argument("--gate-prob", type=float, default=None, help="chi-square gate probability (default 0.999)")
+
+
+def estimate_from_args(args) -> dict:
+    """Dispatch target of ``coopnav estimate --case chief``."""
+    return estimate(args.flight, method=args.method, **_opts(args))
+
+
+def compare_from_args(args) -> list[dict]:
+    """Dispatch target of ``coopnav compare --case chief``."""
+    opts = _opts(args)
+    return compare(args.flight, methods=args.methods, configs=opts.pop("configs", None), **opts)
+
+
+def _opts(args) -> dict:
+    keys = ("config", "los", "relpos", "no_mag", "seed", "pixel_sigma", "outlier_frac", "outlier_deg", "engine",
+            "gate_prob", "output_rate", "converge_s", "init_yaw_deg", "out", "configs")
+    return {k: getattr(args, k) for k in keys if hasattr(args, k)}
