@@ -81,6 +81,7 @@ from coopnav.estimation.common import (
 __all__ = [
     "CONFIGS",
     "METHODS",
+    "EXTERNAL_METHODS",
     "LosConfig",
     "ChiefConfig",
     "ChiefRun",
@@ -105,8 +106,23 @@ CONFIGS: dict[str, dict] = {
     "los-dgps": {"relpos": "dgps"},
     "los-cdgps": {"relpos": "cdgps"},
 }
-#: estimation methods of this case (the factor-graph variant registers here when it lands)
+#: estimation methods of this case implemented here
 METHODS: tuple[str, ...] = ("ekf",)
+#: methods implemented elsewhere: name → module with ``estimate(flight, "chief", method, **opts)``
+#: and ``compare(flight, "chief", methods=, configs=, **opts)`` (the factor graphs)
+EXTERNAL_METHODS: dict[str, str] = {"isam2": "coopnav.estimation.graph", "batch": "coopnav.estimation.graph"}
+
+
+def _external(method: str):
+    import importlib
+
+    modname = EXTERNAL_METHODS[method]
+    try:
+        return importlib.import_module(modname)
+    except ModuleNotFoundError as exc:
+        if exc.name != modname:
+            raise
+        raise ValueError(f"--method {method}: not implemented yet ({modname} does not exist)") from None
 
 _CARR = {"dgps": (0,), "cdgps": (2, 1)}  # accepted carr_soln, best first
 
@@ -1091,7 +1107,7 @@ def estimate(flight_dir, method: str = "ekf", **opts) -> dict:
     ----------
     flight_dir : path-like
     method : str
-        One of :data:`METHODS`.
+        One of :data:`METHODS`, or of :data:`EXTERNAL_METHODS` (delegated).
     **opts
         CLI options: ``config`` (default from ``relpos``: ``los-cdgps``/``los-dgps``, or
         ``gnss-ins-mag``), ``los``, ``relpos``, ``no_mag``, ``seed``, ``pixel_sigma``,
@@ -1105,8 +1121,11 @@ def estimate(flight_dir, method: str = "ekf", **opts) -> dict:
     """
     from coopnav.io import Flight
 
+    if method in EXTERNAL_METHODS:
+        return _external(method).estimate(flight_dir, "chief", method, **opts)
     if method not in METHODS:
-        raise ValueError(f"--method: case 'chief' has methods {list(METHODS)}, got {method!r}")
+        raise ValueError(f"--method: case 'chief' has methods {list(METHODS) + list(EXTERNAL_METHODS)}, "
+                         f"got {method!r}")
     flight_dir = Path(flight_dir)
     flight = Flight.open(flight_dir)
     name = opts.get("config")
@@ -1130,7 +1149,8 @@ def compare(flight_dir, methods=None, configs=None, **opts) -> list[dict]:
     """``coopnav compare FLIGHT --case chief``: one row per (method, config).
 
     Each row has the summary keys plus ``method`` and ``config``; each run also writes
-    ``results/chief_<method>_<config>.csv``.
+    ``results/chief_<method>_<config>.csv``. Methods of :data:`EXTERNAL_METHODS` (the factor
+    graphs) are delegated to their module; the default is :data:`METHODS`.
     """
     from coopnav.io import Flight
 
@@ -1139,13 +1159,17 @@ def compare(flight_dir, methods=None, configs=None, **opts) -> list[dict]:
     methods = list(methods or METHODS)
     configs = list(configs or CONFIGS)
     for m in methods:
-        if m not in METHODS:
-            raise ValueError(f"--methods: case 'chief' has methods {list(METHODS)}, got {m!r}")
+        if m not in METHODS and m not in EXTERNAL_METHODS:
+            raise ValueError(f"--methods: case 'chief' has methods {list(METHODS) + list(EXTERNAL_METHODS)}, "
+                             f"got {m!r}")
     for c in configs:
         if c not in CONFIGS:
             raise ValueError(f"--configs: expected names from {list(CONFIGS)}, got {c!r}")
     rows = []
     for method in methods:
+        if method in EXTERNAL_METHODS:
+            rows += _external(method).compare(flight_dir, "chief", methods=[method], configs=configs, **opts)
+            continue
         for name in configs:
             o = dict(opts)
             o.pop("relpos", None)

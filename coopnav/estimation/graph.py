@@ -42,7 +42,8 @@ import numpy as np
 
 from coopnav.estimation.common import Stopwatch
 
-__all__ = ["METHODS", "GraphConfig", "keyframe_epochs", "run_chief", "run_son", "estimate", "compare"]
+__all__ = ["METHODS", "GraphConfig", "keyframe_epochs", "run_chief", "run_son", "graph_config", "runner", "estimate",
+           "compare"]
 
 #: the factor-graph methods of both cases
 METHODS: tuple[str, ...] = ("isam2", "batch")
@@ -419,9 +420,39 @@ def run_son(flight_dir, config=None, method: str = "isam2", graph: GraphConfig =
 # ------------------------------------------------------------------------------- CLI glue
 
 
-def _graph_config(opts: dict) -> GraphConfig:
+def graph_config(opts: dict | None = None) -> GraphConfig:
+    """:class:`GraphConfig` from CLI options (``keyframes``, ``max_gap_s``, ``robust``; absent or
+    None → defaults)."""
+    opts = opts or {}
     kw = {k: opts[k] for k in ("keyframes", "max_gap_s", "robust") if opts.get(k) is not None}
     return GraphConfig(**kw)
+
+
+_graph_config = graph_config
+
+
+def runner(case: str, method: str, opts: dict | None = None):
+    """A drop-in for the case's EKF run at its call sites: ``f(flight, config, *, tracks=None)``
+    returning the case's run type, for ``method`` in :data:`METHODS`.
+
+    Parameters
+    ----------
+    case : {"chief", "son"}
+    method : {"isam2", "batch"}
+    opts : dict, optional
+        CLI options (:func:`graph_config`).
+    """
+    if method not in METHODS:
+        raise ValueError(f"--method: the graph methods are {list(METHODS)}, got {method!r}")
+    graph = graph_config(opts)
+    fn = {"chief": run_chief, "son": run_son}.get(case)
+    if fn is None:
+        raise ValueError(f"--case: expected 'chief' or 'son', got {case!r}")
+
+    def run(flight, config, *, tracks=None):
+        return fn(flight, config, method, graph, tracks=tracks)
+
+    return run
 
 
 def _son_named(flight, name: str, opts: dict, method: str, graph: GraphConfig, tracks=None, twin_dir=None):
@@ -479,7 +510,8 @@ def estimate(flight_dir, case: str, method: str = "isam2", **opts) -> dict:
         name = opts.get("config")
         if name is None:
             name = "los-dgps" if opts.get("relpos") == "dgps" else "los-cdgps"
-        elif opts.get("relpos") is not None and ch.CONFIGS.get(name, {}).get("relpos", opts["relpos"]) != opts["relpos"]:
+        elif (opts.get("relpos") is not None
+              and ch.CONFIGS.get(name, {}).get("relpos", opts["relpos"]) != opts["relpos"]):
             raise ValueError(f"--relpos {opts['relpos']} contradicts --config {name}")
         run = run_chief(flight, ch._config_from_options(name, opts, flight), method, graph)
     elif case == "son":

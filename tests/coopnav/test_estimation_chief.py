@@ -513,3 +513,23 @@ def test_tracker_on_the_wrong_deputy_is_vetoed_by_the_magnetometer(flight2dep, t
     # without the magnetometer the first alignment is onto the wrong deputy, ~24° away
     assert blind.summary["alignments_vetoed_by_mag"] == 0
     assert abs(blind.summary["alignment_deg"][0] - run.summary["alignment_deg"][0]) > 15.0
+
+
+def test_external_methods_are_delegated(flight120, monkeypatch):
+    import types
+
+    from coopnav.estimation import chief
+
+    fake = types.ModuleType("fake_graph")
+    fake.estimate = lambda flight, case, method, **opts: {"case": case, "method": method, "los": opts.get("los")}
+    fake.compare = lambda flight, case, methods=None, configs=None, **opts: [
+        {"method": m, "config": c} for m in methods for c in configs]
+    monkeypatch.setitem(sys.modules, "fake_graph", fake)
+    monkeypatch.setitem(chief.EXTERNAL_METHODS, "fakegraph", "fake_graph")
+    assert chief.estimate(flight120, method="fakegraph", los="truth") == {"case": "chief", "method": "fakegraph",
+                                                                          "los": "truth"}
+    rows = chief.compare(flight120, methods=["fakegraph"], configs=["los-dgps"])
+    assert rows == [{"method": "fakegraph", "config": "los-dgps"}]
+    monkeypatch.setitem(chief.EXTERNAL_METHODS, "ghost", "coopnav.estimation.ghost_graph")
+    with pytest.raises(ValueError, match="not implemented yet"):
+        chief.estimate(flight120, method="ghost")

@@ -75,7 +75,8 @@ def test_run_tracker_writes_track_csv_and_the_paper_metrics(flight_copy):
     assert n == inputs.n_frames * len(inputs.targets) == m["frames"]
     np.testing.assert_array_equal(cols["t_ns"], inputs.t_ns)
     assert set(JSON_KEYS) <= set(m)
-    assert m["fps"] > 0 and abs(m["CD"] + m["MD"] + m["FA"] + m["WD"] - 100.0) < 1e-9
+    assert m["fps"] > 0 and m["fps_wall"] > 0
+    assert abs(m["CD"] + m["MD"] + m["FA"] + m["WD"] - 100.0) < 1e-9
     assert set(m["action"]) == {"DET", "TM_IN", "TM_OUT", "MF"}
     # The table says what the results say: declared rows have a unit LOS and a covariance.
     dec = np.isin(cols["status"], ("detected", "tracked"))

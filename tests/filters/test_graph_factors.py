@@ -110,16 +110,11 @@ def test_residual_jacobians_match_finite_differences(seed, kind):
     meas = _measurements(rng, R, p)[kind]
     e, J9, Jb, Jc = _residual(kind, meas, R, p, v, b_g, w_ib, clk)
     eps = 1e-6 if kind != "pr" else 1e-3
-    J_fd = np.zeros_like(J9)
-    for i in range(9):
-        d = np.zeros(9)
-        d[i] = eps
 
-        def ev(s):
-            Rs = R @ so3.exp(s * d[0:3])
-            return _residual(kind, meas, Rs, p + R @ (s * d[3:6]), v + R @ (s * d[6:9]), b_g, w_ib, clk)[0]
+    def ev(d):
+        return _residual(kind, meas, R @ so3.exp(d[0:3]), p + R @ d[3:6], v + R @ d[6:9], b_g, w_ib, clk)[0]
 
-        J_fd[:, i] = (ev(1.0) - ev(-1.0)) / (2 * eps)
+    J_fd = np.stack([(ev(eps * u) - ev(-eps * u)) / (2 * eps) for u in np.eye(9)], axis=1)
     scale = max(1.0, float(np.max(np.abs(J9))))
     np.testing.assert_allclose(J9, J_fd, atol=(2e-6 if kind != "pr" else 2e-5) * scale)
     if Jb is not None:
@@ -180,23 +175,23 @@ def _values(rng, nav, k, R, p, v):
     return vals
 
 
+def _perturbed_error(factor, vals, key, d):
+    vv = vals.zeroVectors()
+    one = gtsam.VectorValues()
+    one.insert(key, d)
+    vv.update(one)
+    return np.asarray(factor.unwhitenedError(vals.retract(vv)))
+
+
 def _numeric(factor, vals, eps):
     """Central differences of the unwhitened error through Values.retract, per key."""
     out = []
-    for key in factor.keys():
+    keys = factor.keys()
+    for key in keys:
         dim = vals.zeroVectors().at(key).size
         h = eps.get(chr(gtsam.Symbol(key).chr()), 1e-6)
-        cols = []
-        for i in range(dim):
-            def ev(s):
-                vv = vals.zeroVectors()
-                d = np.zeros(dim)
-                d[i] = s * h
-                one = gtsam.VectorValues()
-                one.insert(key, d)
-                vv.update(one)
-                return np.asarray(factor.unwhitenedError(vals.retract(vv)))
-            cols.append((ev(1.0) - ev(-1.0)) / (2 * h))
+        cols = [(_perturbed_error(factor, vals, key, h * u) - _perturbed_error(factor, vals, key, -h * u)) / (2 * h)
+                for u in np.eye(dim)]
         out.append(np.stack(cols, axis=1))
     return out
 
@@ -207,7 +202,8 @@ def _analytic(factor, vals, cov):
     A, _ = jf.jacobian()
     L = np.linalg.cholesky(np.linalg.inv(cov)).T  # Lᵀ L = cov⁻¹
     J = np.linalg.solve(L, A)
-    dims = [vals.zeroVectors().at(k).size for k in factor.keys()]
+    keys = factor.keys()
+    dims = [vals.zeroVectors().at(k).size for k in keys]
     return np.split(J, np.cumsum(dims)[:-1], axis=1)
 
 
@@ -237,7 +233,8 @@ def test_factor_jacobians_through_gtsam(kind, offset):
         eps.update({"x": 1e-4, "v": 1e-3, "b": 1e-4, "c": 1e-9, "d": 1e-9})
     J_num = _numeric(mf.factor, vals, eps)
     J_an = _analytic(mf.factor, vals, mf.cov)
-    for key, a, n in zip(mf.factor.keys(), J_an, J_num):
+    keys = mf.factor.keys()
+    for key, a, n in zip(keys, J_an, J_num):
         scale = max(1.0, float(np.max(np.abs(a))))
         tol = 5e-6 if kind != "pr" else 2e-4
         np.testing.assert_allclose(a, n, atol=tol * scale, err_msg=f"{kind} key {gtsam.Symbol(key).string()}")
@@ -272,6 +269,21 @@ def test_gps_factor_arm_matches_model():
     assert isinstance(f.factor, gtsam.GPSFactorArm)
     np.testing.assert_allclose(f.factor.unwhitenedError(vals), fac.gnss_position_residual(st.C_nb, st.p_n, meas)[0],
                                atol=1e-9)
+
+
+def test_robust_kernel_bounds_an_outlier():
+    """Huber and Cauchy down-weight a 20σ residual; a 1σ one is untouched by Huber (below the
+    kernel's √χ²₀.₉₉ threshold) and barely touched by Cauchy (which shades every residual)."""
+    cov = np.diag([1e-6, 4e-6])
+    for kind in ("huber", "cauchy"):
+        robust = fac.noise_model(cov, kind)
+        gauss = fac.noise_model(cov, "none")
+        big = np.array([20e-3, 0.0])
+        small = np.array([1e-3, 0.0])
+        assert robust.loss(robust.squaredMahalanobisDistance(big)) < 0.5 * gauss.squaredMahalanobisDistance(big)
+        np.testing.assert_allclose(robust.loss(robust.squaredMahalanobisDistance(small)),
+                                   0.5 * gauss.squaredMahalanobisDistance(small),
+                                   rtol=1e-9 if kind == "huber" else 0.06)
 
 
 def test_clock_factor_jacobians():

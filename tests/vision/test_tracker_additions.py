@@ -247,3 +247,34 @@ def test_recentring_keeps_a_reference_offset():
                         TargetInput(SELECT, seq["rho_n"][0][0]),
                         TrackerParams(recenter_keep_offset=True))
     assert r.method == "DET" and len(s.corner_ref) == 2 and np.all(np.isfinite(s.corner_ref))
+
+
+def test_lazy_grey_gate_finds_the_fully_gated_peak():
+    from vision.matching import _grey_gate
+
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        crop = rng.normal(100.0, 20.0, (40, 60)).astype(np.float32)
+        tpl = rng.normal(100.0, 20.0, (9, 11)).astype(np.float32)
+        R = rng.uniform(-1, 1, (40 - 9 + 1, 60 - 11 + 1)).astype(np.float32)
+        R[rng.uniform(size=R.shape) < 0.1] = np.nan
+        for g in (-0.2, 0.0, 0.1):
+            lazy = _grey_gate(R, crop, tpl, g)
+            full = _grey_gate(R, crop, tpl, g, exhaustive=True)
+            k_l, k_f = np.nanargmax(lazy), np.nanargmax(full)
+            assert k_l == k_f and abs(lazy.flat[k_l] - full.flat[k_f]) < 1e-4
+            y, x = divmod(int(k_f), R.shape[1])
+            nb = (slice(max(y - 1, 0), y + 2), slice(max(x - 1, 0), x + 2))
+            np.testing.assert_allclose(lazy[nb], full[nb], atol=1e-4)
+
+
+def test_covariance_skipped_below_the_callers_threshold():
+    rng = np.random.default_rng(0)
+    tpl = clean_template(size_at(80.0))
+    img = compose(background((80, 120), rng, 170.0, 0.0), [(60.2, 40.3)], rng, size_at(80.0),
+                  noise=3.0)
+    bounds = (50.0, 70.0, 30.0, 50.0)
+    full = match_template(img, tpl, bounds)
+    lazy = match_template(img, tpl, bounds, cov_min_score=0.999)
+    assert np.all(np.isfinite(full.cov_uv)) and np.all(np.isnan(lazy.cov_uv))
+    assert lazy.uv == full.uv and lazy.score == full.score

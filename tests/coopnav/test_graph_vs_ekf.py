@@ -1,0 +1,152 @@
+"""The factor graphs (iSAM2 online, batch LM) against the EKFs on the same short flights.
+
+Both estimators get the same measurement objects and initialisation; where they differ, the
+difference of two consistent estimates of the same state must be explained by their
+covariances. The check is on the attitude and position at the output epochs after the
+convergence time: ``d² = dᵀ (P_ekf + P_graph)⁻¹ d`` (3-D, χ²(3) or smaller when the two are
+correlated, as they are), mean ≤ 3 and ≥ 95 % of the epochs under the 99 % quantile. A 0.3°
+heading offset on the chief (six σ) or a 10 m position offset on the son fail it.
+"""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+pytest.importorskip("gtsam")
+
+from scipy.stats import chi2  # noqa: E402
+
+from coopnav.estimation import chief as ch  # noqa: E402
+from coopnav.estimation import common as cm  # noqa: E402
+from coopnav.estimation import graph as gr  # noqa: E402
+from coopnav.estimation import son as sn  # noqa: E402
+from coopnav.io import Flight  # noqa: E402
+from filters import so3  # noqa: E402
+
+CHIEF_SEED, SON_SEED = 611, 612  # not the presets' seeds
+
+
+@pytest.fixture(scope="module")
+def chief_runs(sim_flight):
+    path = sim_flight("ft1", CHIEF_SEED, duration_s=90.0)
+    flight = Flight.open(path)
+    cfg = ch._config_from_options("los-cdgps", {"los": "truth"}, flight)
+    return path, {"ekf": ch.run_chief(flight, cfg), "isam2": gr.run_chief(flight, cfg, "isam2"),
+                  "batch": gr.run_chief(flight, cfg, "batch")}
+
+
+@pytest.fixture(scope="module")
+def son_runs(sim_flight):
+    path = sim_flight("canyon", SON_SEED, duration_s=90.0)
+    flight = Flight.open(path)
+    cfg = sn._config_from_options("ins+los+pr2", {"los": "truth"}, flight)
+    return path, {"ekf": sn.run_son(flight, cfg), "isam2": gr.run_son(flight, cfg, "isam2"),
+                  "batch": gr.run_son(flight, cfg, "batch")}
+
+
+def _d2(a, b, block, t_min):
+    """Normalised squared difference of two runs' attitude ('att') or position ('p') blocks."""
+    ea, eb, lay = a.estimates, b.estimates, a.layout
+    assert np.array_equal(a.t_ns, b.t_ns)
+    if block == "att":
+        d = so3.log(np.einsum("nij,nkj->nik", so3.quat_to_dcm(ea.q_nb), so3.quat_to_dcm(eb.q_nb)))
+        sl = lay.att
+    else:
+        d = ea.p_n - eb.p_n
+        sl = lay.p
+    S = ea.P[:, sl, sl] + eb.P[:, sl, sl]
+    d2 = np.einsum("ni,ni->n", d, np.linalg.solve(S, d[:, :, None])[:, :, 0])
+    t = a.t_ns * 1e-9
+    return d2[t >= t[0] + t_min]
+
+
+def _agree(d2):
+    assert np.mean(d2) <= 3.0, f"mean normalised difference {np.mean(d2):.2f} > 3"
+    assert np.mean(d2 <= chi2.ppf(0.99, 3)) >= 0.95
+
+
+@pytest.mark.parametrize("method", ["batch", "isam2"])
+def test_chief_graph_agrees_with_ekf_within_covariances(chief_runs, method):
+    _, runs = chief_runs
+    for block in ("att", "p"):
+        _agree(_d2(runs["ekf"], runs[method], block, t_min=60.0))
+
+
+def test_chief_graph_accuracy_and_counts(chief_runs):
+    _, runs = chief_runs
+    ekf, isam, batch = runs["ekf"].summary, runs["isam2"].summary, runs["batch"].summary
+    for s in (isam, batch):
+        assert set(cm.summary_keys()) <= set(s)
+        assert s["los_used"] >= 0.9 * ekf["los_used"] and s["los_rejected"] == 0
+        assert s["heading_rmse_deg"] < 0.1  # the CDGPS+LOS level, not the magnetometer's
+    assert isam["heading_rmse_deg"] <= 1.1 * ekf["heading_rmse_deg"]
+    assert batch["heading_rmse_deg"] <= ekf["heading_rmse_deg"]
+    # the chief uses the magnetometer only until the first LOS, as the EKF does
+    assert 0 < isam["mag_used"] < isam["mag_available"] and isam["mag_skipped"] > 0
+
+
+def test_graph_tampered_heading_fails_the_agreement(chief_runs):
+    """The agreement test has teeth: 0.3° of heading offset is caught."""
+    _, runs = chief_runs
+    b = runs["batch"]
+    R = so3.euler_to_dcm(0.0, 0.0, np.radians(0.3))
+    q = so3.dcm_to_quat(np.einsum("ij,njk->nik", R, so3.quat_to_dcm(b.estimates.q_nb)))
+    from dataclasses import replace
+
+    bad = replace(b, estimates=replace(b.estimates, q_nb=q))
+    with pytest.raises(AssertionError):
+        _agree(_d2(runs["ekf"], bad, "att", t_min=60.0))
+
+
+@pytest.mark.parametrize("method", ["batch", "isam2"])
+def test_son_graph_agrees_with_ekf_within_covariances(son_runs, method):
+    _, runs = son_runs
+    for block in ("att", "p"):
+        _agree(_d2(runs["ekf"], runs[method], block, t_min=0.0))
+
+
+def test_son_graph_counts_and_keys(son_runs):
+    _, runs = son_runs
+    ekf = runs["ekf"].summary
+    for m in ("isam2", "batch"):
+        s = runs[m].summary
+        assert set(sn.SUMMARY_KEYS) <= set(s)
+        assert s["pr_used"] + s["pr_rejected"] == ekf["pr_used"] + ekf["pr_rejected"]
+        assert s["los_used"] + s["los_rejected"] == ekf["los_used"] + ekf["los_rejected"]
+        assert s["pos_rmse_m"] < 3.0 * ekf["pos_rmse_m"]
+    assert runs["isam2"].summary["pos_rmse_m"] <= 1.1 * ekf["pos_rmse_m"]
+
+
+def test_estimate_writes_the_ekf_results_layout(chief_runs, tmp_path):
+    """``estimate`` (the CLI's entry point) writes results/<case>_<method>.csv with the EKF's
+    columns and returns the same JSON keys."""
+    import shutil
+
+    path, _ = chief_runs
+    flight = tmp_path / "f"
+    shutil.copytree(path, flight)
+    s = gr.estimate(flight, "chief", "isam2", los="truth")
+    assert s["case"] == "chief" and s["method"] == "isam2"
+    out = flight / "results" / "chief_isam2.csv"
+    assert s["results_csv"] == str(out)
+    with out.open() as f:
+        header = next(csv.reader(f))
+    from filters.errorstate import StateLayout
+
+    assert header == [h for _, h, _ in cm.results_columns(StateLayout())]
+    with pytest.raises(ValueError, match="--method"):
+        gr.estimate(flight, "chief", "ekf")
+    with pytest.raises(ValueError, match="--case"):
+        gr.estimate(flight, "deputy", "isam2")
+
+
+def test_graph_config_errors():
+    with pytest.raises(ValueError, match="keyframes"):
+        gr.GraphConfig(keyframes="imu")
+    with pytest.raises(ValueError, match="max_gap_s"):
+        gr.GraphConfig(max_gap_s=0.0)
+    with pytest.raises(ValueError, match="robust"):
+        gr.GraphConfig(robust="l2")
