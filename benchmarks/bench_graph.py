@@ -18,13 +18,14 @@ absolute times indicative):
    canyon (``ins+los+pr2``: 3-D position RMSE) on seeds that are not the presets', EKF vs iSAM2
    vs batch, with the checks ``batch ≤ ekf`` and ``isam2 ≤ 1.1 ekf``.
 
-``--speed`` / ``--accuracy`` run one part only; ``--seeds N`` (default 3). Prints tables and
-writes ``benchmarks/out/bench_graph.json``.
+``--speed`` / ``--accuracy`` run one part only (the JSON keeps the other part's last result);
+``--seeds N`` (default 3, at most 5). Prints tables and writes ``benchmarks/out/bench_graph.json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import json
 import pstats
@@ -217,7 +218,11 @@ def main(argv=None) -> None:
             out["accuracy"] = accuracy(tmp, max(1, min(args.seeds, 5)))
     dest = Path(__file__).resolve().parent / "out"
     dest.mkdir(exist_ok=True)
-    (dest / "bench_graph.json").write_text(json.dumps(out, indent=1, default=float))
+    path = dest / "bench_graph.json"
+    if not both and path.is_file():  # one part re-measured: keep the other's last result
+        with contextlib.suppress(ValueError):
+            out = {**json.loads(path.read_text()), **out}
+    path.write_text(json.dumps(out, indent=1, default=float))
     print(f"wrote {dest / 'bench_graph.json'}", file=sys.stderr)
 
 

@@ -119,6 +119,14 @@ __all__ = [
 
 #: estimation methods of this case
 METHODS: tuple[str, ...] = ("ekf",)
+#: methods run by another module with the same inputs (the GTSAM factor graph)
+EXTERNAL_METHODS: dict[str, str] = {"isam2": "coopnav.estimation.graph", "batch": "coopnav.estimation.graph"}
+
+
+def _external(method: str):
+    from coopnav.estimation.chief import _external as chief_external
+
+    return chief_external(method)
 
 #: figures of merit of every son summary (issue 6; stable keys)
 SUMMARY_KEYS: tuple[str, ...] = ("pos_rmse_m", "horiz_rmse_m", "vert_rmse_m", "pos_max_m", "nees_mean",
@@ -1745,8 +1753,10 @@ def estimate(flight_dir, method: str = "ekf", **opts) -> dict:
     from coopnav.estimation.common import write_results_csv
     from coopnav.io import Flight
 
+    if method in EXTERNAL_METHODS:
+        return _external(method).estimate(flight_dir, "son", method, **opts)
     if method not in METHODS:
-        raise ValueError(f"--method: case 'son' has methods {list(METHODS)}, got {method!r}")
+        raise ValueError(f"--method: case 'son' has methods {list(METHODS) + list(EXTERNAL_METHODS)}, got {method!r}")
     flight_dir = Path(flight_dir)
     flight = Flight.open(flight_dir)
     name = _estimate_config_name(opts)
@@ -1776,8 +1786,8 @@ def compare(flight_dir, methods=None, configs=None, **opts) -> list[dict]:
     methods = list(methods or METHODS)
     configs = list(configs or CONFIGS)
     for m in methods:
-        if m not in METHODS:
-            raise ValueError(f"--methods: case 'son' has methods {list(METHODS)}, got {m!r}")
+        if m not in METHODS and m not in EXTERNAL_METHODS:
+            raise ValueError(f"--methods: case 'son' has methods {list(METHODS) + list(EXTERNAL_METHODS)}, got {m!r}")
     for c in configs:
         parse_config(c)
     tracks = None
@@ -1790,6 +1800,9 @@ def compare(flight_dir, methods=None, configs=None, **opts) -> list[dict]:
     tmp = tempfile.mkdtemp(prefix="coopnav-son-")
     try:
         for method in methods:
+            if method in EXTERNAL_METHODS:
+                rows += _external(method).compare(flight_dir, "son", methods=[method], configs=configs, **opts)
+                continue
             for name in configs:
                 run = _run_named(flight, name, opts, tracks=tracks, twin_dir=tmp)
                 path = write_results_csv(flight_dir / "results" / f"son_{method}_{name}.csv", run.t_ns,

@@ -78,6 +78,13 @@ class Isam2Options:
         ``∂ρ/∂δt = c``; the clock dynamics), so they never need relinearising: large values
         (300 m, 30 m/s) — with 0.3 m, the clock chain relinearised most of the son's graph at
         every update (13 ms per update instead of ~3).
+    relin_window_s : float
+        Keyframes older than this (s, behind the processing time) keep their linearisation
+        point (iSAM2's ``noRelinKeys``): their estimates still move, linearly. Without it the
+        son's whole past keeps crossing the thresholds as its heading is refined (σ of
+        degrees, shared along the chain) and each relinearisation re-eliminates the Bayes tree
+        from the oldest moved keyframe on: 1.3 s per step at the end of a 5-min canyon flight.
+        The batch solver relinearises everything.
     relinearize_skip : int
         Relinearisation is checked every this many updates (iSAM2's ``relinearizeSkip``; the
         iterated steps force it). Relinearising a variable re-eliminates the Bayes tree from it
@@ -106,6 +113,7 @@ class Isam2Options:
     relin_bg: float = 5e-5
     relin_clock_s: float = 1e-6
     relin_drift: float = 1e-7
+    relin_window_s: float = 30.0
     relinearize_skip: int = 10
     max_extra_iterations: int = 5
     iterate_above_rot: float = 1e-2
@@ -116,7 +124,8 @@ class Isam2Options:
 
     def __post_init__(self) -> None:
         for name in ("relin_rot", "relin_pos", "relin_vel", "relin_ba", "relin_bg", "relin_clock_s",
-                     "relin_drift", "iterate_tol_rot", "iterate_tol_pos", "iterate_above_rot", "iterate_above_pos"):
+                     "relin_drift", "iterate_tol_rot", "iterate_tol_pos", "iterate_above_rot", "iterate_above_pos",
+                     "relin_window_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name}: must be > 0, got {v!r}")
@@ -231,13 +240,16 @@ def _joint(marg, keys) -> np.ndarray:
     return np.block(blocks)
 
 
-def _update(isam, graph=None, values=None):
-    """One iSAM2 step with new factors, or (``graph`` None) a forced relinearisation step."""
+def _update(isam, graph=None, values=None, frozen=None):
+    """One iSAM2 step with new factors, or (``graph`` None) a forced relinearisation step;
+    ``frozen`` (a ``gtsam.KeyList``) keeps its keys at their linearisation point."""
+    up = gtsam.ISAM2UpdateParams()
+    if frozen is not None and frozen.size():
+        up.noRelinKeys = frozen
     if graph is None:
-        up = gtsam.ISAM2UpdateParams()
         up.force_relinearize = True
         return isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), up)
-    return isam.update(graph, values)
+    return isam.update(graph, values, up)
 
 
 def _current(nav: NavGraph, isam, k: int) -> KeyframeEstimate:
@@ -328,6 +340,8 @@ def run_isam2(nav: NavGraph, state0, P0, layout, measurements: Sequence, arrival
     records: list[Record] = []
     los_seen = False
     keys_cache: dict[int, list] = {}
+    frozen = gtsam.KeyList()
+    n_frozen = 0
 
     def record(t):
         k = n_kf - 1
@@ -382,7 +396,11 @@ def run_isam2(nav: NavGraph, state0, P0, layout, measurements: Sequence, arrival
         k_new = n_kf - 1
         before = est.get(k_new) or _current(nav, isam, k_new)
         w = time.perf_counter()
-        _update(isam, graph, values)
+        while n_frozen < n_kf and kf[n_frozen] < tg - options.relin_window_s:
+            for key in nav.keys_of(n_frozen):
+                frozen.push_back(key)
+            n_frozen += 1
+        _update(isam, graph, values, frozen)
         stats["updates"] += 1
         after = _current(nav, isam, k_new)
         d_rot = float(np.linalg.norm(so3.log(after.R @ before.R.T)))
@@ -391,7 +409,7 @@ def run_isam2(nav: NavGraph, state0, P0, layout, measurements: Sequence, arrival
             # a large step: relinearise at once (an iterated update) until the keyframe settles
             for _ in range(options.max_extra_iterations):
                 before = after
-                _update(isam)
+                _update(isam, frozen=frozen)
                 stats["extra_iterations"] += 1
                 after = _current(nav, isam, k_new)
                 d_rot = float(np.linalg.norm(so3.log(after.R @ before.R.T)))
@@ -451,7 +469,8 @@ def run_batch(nav: NavGraph, source: GraphRun, layout, *, max_iterations: int = 
         records.append(Record(e.t, e, error_covariance(e.R, _joint(marg, nav.keys_of(k)), layout)))
     t_m = time.perf_counter() - w
     stats = {"lm_iterations": int(opt.iterations()), "t_lm_s": t_lm, "t_marginals_s": t_m,
-             "error_initial": float(source.graph.error(source.values)), "error_final": float(source.graph.error(values)),
+             "error_initial": float(source.graph.error(source.values)),
+             "error_final": float(source.graph.error(values)),
              "keyframes": n_kf}
     return GraphRun("batch", records, values, source.graph, source.factors, dict(source.skipped), stats)
 

@@ -88,6 +88,23 @@ def test_chief_graph_accuracy_and_counts(chief_runs):
     assert 0 < isam["mag_used"] < isam["mag_available"] and isam["mag_skipped"] > 0
 
 
+def test_isam2_converges_from_25_degree_heading_error_without_magnetometer(chief_runs):
+    """No heading-alignment step: the iterated iSAM2 update takes the first LOS from 25° off."""
+    path, _ = chief_runs
+    flight = Flight.open(path)
+    imu, fixes = cm.load_imu(flight, "chief"), cm.load_gnss_fixes(flight, "chief")
+    truth = cm.load_truth(flight, "chief")
+    t0 = fixes.t[np.searchsorted(fixes.t, imu.t[0] - 1e-9)]
+    yaw0 = np.degrees(so3.quat_to_euler(truth.at(np.array([round(t0 * 1e9)]))["q_nb"][0])[2])
+    cfg = ch.ChiefConfig.from_name("los-cdgps", use_mag=False, los_seed=3,
+                                   init=cm.InitConfig(yaw_deg=yaw0 + 25.0, yaw_sigma_deg=25.0))
+    run = gr.run_chief(flight, cfg, "isam2")
+    assert abs(np.degrees(run.metrics["series"]["err_euler"][0, 2])) > 24.0
+    assert run.summary["mag_used"] == 0 and run.summary["los_rejected"] == 0
+    assert run.summary["graph_stats"]["isam2"]["extra_iterations"] > 0
+    assert run.summary["heading_rmse_deg"] < 0.10
+
+
 def test_graph_tampered_heading_fails_the_agreement(chief_runs):
     """The agreement test has teeth: 0.3° of heading offset is caught."""
     _, runs = chief_runs
