@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from filters import so3
 from vision.camera import PinholeCamera
 
 __all__ = ["count_turns", "FrameGeometry", "table_statistics"]
@@ -132,8 +131,3 @@ def table_statistics(geo: FrameGeometry, camera: PinholeCamera, C_bc: np.ndarray
             out[f"{name}_{ax}_mean_px"] = m
             out[f"{name}_{ax}_std_px"] = s
     return out
-
-
-def yaw_from_quaternions(q_nb: np.ndarray) -> np.ndarray:
-    """Yaw (rad) of attitude quaternions (w, x, y, z), shape (N,)."""
-    return so3.quat_to_euler(q_nb)[:, 2]
