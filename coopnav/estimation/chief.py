@@ -90,6 +90,8 @@ __all__ = [
     "mount_inflation",
     "MOUNT_MEMORY_EPOCHS",
     "read_track_csv",
+    "vision_tracks",
+    "los_observations",
     "run_chief",
     "estimate",
     "compare",
@@ -386,7 +388,11 @@ def read_track_csv(path) -> dict[str, np.ndarray]:
     return res
 
 
-def _vision_tracks(flight_dir: Path) -> dict[str, np.ndarray]:
+def vision_tracks(flight_dir: Path) -> dict[str, np.ndarray]:
+    """The tracker's ``results/track.csv`` of a flight (running the tracker if it is missing).
+
+    Shared by the chief, son and graph cases, so that all of them read the same LOS stream.
+    """
     path = flight_dir / "results" / "track.csv"
     if not path.is_file():
         try:
@@ -513,7 +519,7 @@ def _deputy_velocity(flight, chief: str, deputy: str, t_ns: np.ndarray, default_
     return v, sigma, arrival
 
 
-def _los_observations(flight, chief: str, deputy: str, cfg: LosConfig, camera, rng, tracks):
+def los_observations(flight, chief: str, deputy: str, cfg: LosConfig, camera, rng, tracks):
     """(t_ns, uv (K, 2), los_c (K, 3), cov3 (K, 3, 3)) of the frames where the deputy is seen.
 
     Shared with :mod:`coopnav.estimation.son` (keep the signature): ``cfg`` needs ``source``,
@@ -583,7 +589,7 @@ def build_los(flight, chief: str, imu, fixes, cfg: LosConfig, *, tracks=None) ->
     if not deputies:
         raise ValueError(f"vehicle {chief!r}: no targets in flight.yaml, no LOS")
     if cfg.source == "vision" and tracks is None:
-        tracks = _vision_tracks(flight.root)
+        tracks = vision_tracks(flight.root)
     camera = flight.camera(chief)
     cam_yaml = flight.sensor_yaml(chief, "cam0")
     T = np.asarray(cam_yaml["T_BS"], dtype=float)
@@ -619,7 +625,7 @@ def build_los(flight, chief: str, imu, fixes, cfg: LosConfig, *, tracks=None) ->
         off_n = np.array([0.0, 0.0, r_d[2]])
         rxy = float(np.hypot(r_d[0], r_d[1]))
         var_off = np.diag([rxy**2 / 2 + (r_d[2] * tilt) ** 2] * 2 + [(rxy * tilt) ** 2])
-        t_ns, _uv, los, cov3 = _los_observations(flight, chief, dep, cfg, camera, rng, tracks)
+        t_ns, _uv, los, cov3 = los_observations(flight, chief, dep, cfg, camera, rng, tracks)
         t_f = t_ns * 1e-9 + t_off
         te = t_e * 1e-9
         k = np.searchsorted(te, t_f, side="right") - 1
@@ -786,7 +792,7 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
         truth = cm.load_truth(flight, chief)
         env, ecef = cm.environment(flight)
         if config.los.source == "vision" and tracks is None:
-            tracks = _vision_tracks(flight.root)
+            tracks = vision_tracks(flight.root)
     layout = StateLayout()
     with Stopwatch() as sw_run:
         meas = cm.gnss_measurements(fixes)

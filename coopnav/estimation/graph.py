@@ -198,7 +198,7 @@ def run_chief(flight_dir, config=None, method: str = "isam2", graph: GraphConfig
         truth = cm.load_truth(flight, chief)
         env, ecef = cm.environment(flight)
         if config.los.source == "vision" and tracks is None:
-            tracks = ch._vision_tracks(flight.root)
+            tracks = ch.vision_tracks(flight.root)
     layout = StateLayout()
     with Stopwatch() as sw_run:
         # the measurement streams of run_chief, unchanged
@@ -281,9 +281,9 @@ def _son_inputs(flight, config, tracks):
     need_father = config.use_los or config.init.mode != "fix"
     father = sn._role(flight, "father", config.father) if need_father else None
     if config.use_los and config.los.source == "vision" and tracks is None:
-        from coopnav.estimation.chief import _vision_tracks
+        from coopnav.estimation.chief import vision_tracks
 
-        tracks = _vision_tracks(flight.root)
+        tracks = vision_tracks(flight.root)
     layout = StateLayout.with_clock()
     meas: list = []
     arrival: list = []

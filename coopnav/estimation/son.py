@@ -844,7 +844,7 @@ def build_father_los(flight, son: str, father: str, imu, cfg: FatherLosConfig, *
     -------
     LosBuild
     """
-    from coopnav.estimation.chief import _los_observations, _vision_tracks
+    from coopnav.estimation.chief import los_observations, vision_tracks
     from filters.measurements import LosToFather, tangent_basis
 
     if cfg.source == "none":
@@ -855,7 +855,7 @@ def build_father_los(flight, son: str, father: str, imu, cfg: FatherLosConfig, *
     if father not in v_son.targets:
         raise ValueError(f"vehicle {son!r}: {father!r} is not among its camera targets {list(v_son.targets)}")
     if cfg.source == "vision" and tracks is None:
-        tracks = _vision_tracks(flight.root)
+        tracks = vision_tracks(flight.root)
     fb = broadcasts if broadcasts is not None else read_father_broadcasts(flight, father, son, cfg)
     camera = flight.camera(son)
     cam_yaml = flight.sensor_yaml(son, "cam0")
@@ -867,7 +867,7 @@ def build_father_los(flight, son: str, father: str, imu, cfg: FatherLosConfig, *
     R_mount = math.radians(cfg.mount_sigma_deg) ** 2 * k_mount * np.eye(2)
     k_f = memory_inflation(1.0 / rate, cfg.father_tau_s, cfg.memory_s)
     rng = np.random.default_rng(cfg.seed)
-    t_ns, _uv, los, cov3 = _los_observations(flight, son, father, cfg, camera, rng, tracks)
+    t_ns, _uv, los, cov3 = los_observations(flight, son, father, cfg, camera, rng, tracks)
     meas, arrival = [], []
     frames = {"observed": 0, "interp": 0, "extrap": 0, "no_father": 0}
     for f in range(t_ns.size):
@@ -1395,9 +1395,9 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
         need_father = config.use_los or config.init.mode != "fix"
         father = _role(flight, "father", config.father) if need_father else None
         if config.use_los and config.los.source == "vision" and tracks is None:
-            from coopnav.estimation.chief import _vision_tracks
+            from coopnav.estimation.chief import vision_tracks
 
-            tracks = _vision_tracks(flight.root)
+            tracks = vision_tracks(flight.root)
     layout = StateLayout.with_clock()
     with Stopwatch() as sw_run:
         meas: list = []
@@ -1793,9 +1793,9 @@ def compare(flight_dir, methods=None, configs=None, **opts) -> list[dict]:
     tracks = None
     vision = opts.get("los") == "vision" or (opts.get("los") is None and flight.meta.images)
     if vision and any(parse_config(c)["los"] for c in configs):
-        from coopnav.estimation.chief import _vision_tracks
+        from coopnav.estimation.chief import vision_tracks
 
-        tracks = _vision_tracks(flight_dir)
+        tracks = vision_tracks(flight_dir)
     rows = []
     tmp = tempfile.mkdtemp(prefix="coopnav-son-")
     try:
