@@ -51,10 +51,11 @@ applied to the nominal state — and the linear updates start from there (one li
 from 20° leaves ~1° of linearisation error and a wrong gyro bias behind).
 
 Robustness: every update is χ²-gated (``gate_prob``). If ``recover_after`` LOS updates in a
-row are rejected with none accepted in between *and their heading offsets agree* (successive
-ones within 2 × ``align_consensus_deg``: scattered ones are wrong detections, not a wrong
-filter) *and the magnetometer does not contradict the heading they imply* (a tracker on the
-wrong deputy is consistent too, 24° off), the
+row are rejected with none accepted in between *and they agree among themselves through the
+gyro* (one heading offset plus at most a bias drift, :func:`rigid_heading_fit`: a wrong track
+wanders over the background, a wrong filter does not) *and the magnetometer does not
+contradict the heading they imply* (a tracker on the wrong deputy is consistent too, 24° off),
+the
 filter is taken to have locked onto a wrong attitude (e.g. a wrong detection accepted while
 the heading σ was still tens of degrees, or an over-confident initial heading) and the
 attitude covariance is inflated by ``recover_sigma_deg`` and the gyro-bias covariance by the
@@ -237,9 +238,9 @@ class ChiefConfig:
     converge_s : float
         Errors are counted from this long after the start, s.
     recover_after : int
-        Consecutive LOS rejections (none accepted), successive heading offsets agreeing within
-        2 × ``align_consensus_deg``, that trigger the attitude-covariance inflation; 0 disables
-        it.
+        Consecutive LOS rejections (none accepted) that trigger the attitude-covariance
+        inflation if they agree among themselves through the gyro (:func:`rigid_heading_fit`)
+        and with the magnetometer; 0 disables it.
     recover_sigma_deg : float
         Each attitude axis's σ is raised to at least this then, deg.
     align_above_deg : float
@@ -251,14 +252,21 @@ class ChiefConfig:
     align_sigma_deg : float
         Heading σ after an alignment, deg (the alignment itself is good to ~0.2°: the tilt
         error and the gyro over the LOS latency).
-    align_consensus_deg : float
-        An alignment needs two LOS (within 5 s) whose heading offsets agree to this, deg; the
-        first of them is held back (``los_held_for_alignment``), so a single wrong detection
-        cannot set the heading. With the magnetometer on, the heading a LOS implies must also
-        be within 3σ of the magnetometer's (one sample's σ, ~5°), else that LOS is not used
-        while the heading is uncertain: a tracker that follows the wrong deputy gives
-        consistent LOS 24° off, which only an independent sensor can expose
-        (``alignments_vetoed_by_mag``).
+    align_count : int
+        An alignment needs this many LOS of one deputy within ``align_window_s`` whose heading
+        offsets agree through the gyro (:func:`rigid_heading_fit`); the ones before are held
+        back (``los_held_for_alignment``), so neither a single wrong detection nor a wrong track
+        wandering over the background can set the heading. With the magnetometer on, the
+        heading a LOS implies must also be within 3σ of the magnetometer's (one sample's σ,
+        ~5°), else that LOS is not used while the heading is uncertain: a tracker that follows
+        the wrong deputy gives consistent LOS 24° off, which only an independent sensor can
+        expose (``alignments_vetoed_by_mag``).
+    align_window_s : float
+        Time span of those LOS, s.
+    consistency_floor_deg, consistency_tol : float
+        :func:`rigid_heading_fit`'s floor on one LOS's heading σ, deg, and its largest
+        normalised residual. A wrong track wanders by a degree or more over a few frames; a
+        right one stays within the pixel noise (0.03°) and the morphological fixes' few pixels.
     vehicle : str or None
         The chief's name; None → the flight's vehicle with role ``chief``.
     """
@@ -278,7 +286,10 @@ class ChiefConfig:
     recover_sigma_deg: float = 2.0
     align_above_deg: float = 2.0
     align_sigma_deg: float = 1.0
-    align_consensus_deg: float = 1.0
+    align_count: int = 3
+    align_window_s: float = 10.0
+    consistency_floor_deg: float = 0.1
+    consistency_tol: float = 4.0
     vehicle: str | None = None
 
     def __post_init__(self) -> None:
@@ -290,8 +301,12 @@ class ChiefConfig:
             raise ValueError(f"recover_after: must be an integer >= 0, got {self.recover_after!r}")
         if not (math.isfinite(self.align_above_deg) and self.align_above_deg >= 0.0):
             raise ValueError(f"align_above_deg: must be >= 0 deg, got {self.align_above_deg!r}")
-        if not (math.isfinite(self.align_consensus_deg) and self.align_consensus_deg > 0.0):
-            raise ValueError(f"align_consensus_deg: must be > 0 deg, got {self.align_consensus_deg!r}")
+        if isinstance(self.align_count, bool) or int(self.align_count) != self.align_count or self.align_count < 3:
+            raise ValueError(f"align_count: must be an integer >= 3, got {self.align_count!r}")
+        for name in ("align_window_s", "consistency_floor_deg", "consistency_tol"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
         if not (math.isfinite(self.align_sigma_deg) and self.align_sigma_deg > 0.0):
             raise ValueError(f"align_sigma_deg: must be > 0 deg, got {self.align_sigma_deg!r}")
         if not (math.isfinite(self.recover_sigma_deg) and self.recover_sigma_deg > 0.0):
@@ -732,6 +747,97 @@ def _body_rotation(imu, t0: float, t1: float, b_g) -> np.ndarray:
     return C
 
 
+class GyroAttitude:
+    """The body attitude from the raw gyro alone, for comparing LOS taken seconds apart.
+
+    ``G(t) = C_{b(t_0) b(t)}`` is the product of the sample-to-sample rotations (trapezoid
+    rates), computed once for the whole flight by a parallel prefix product of quaternions
+    (``⌈log₂ N⌉`` vectorised passes instead of an N-step Python loop). Bias and earth rate are
+    left in on purpose: over the ≤ 10–20 s windows it is used for they make a heading drift that
+    is linear in time, which :func:`rigid_heading_fit` absorbs.
+
+    Parameters
+    ----------
+    imu : coopnav.estimation.common.ImuData
+        ``t`` (N,) s, ``w_b`` (N, 3) rad/s.
+    """
+
+    def __init__(self, imu) -> None:
+        from filters import so3
+
+        self._so3 = so3
+        self.t = np.asarray(imu.t, dtype=float)
+        self.w_b = np.asarray(imu.w_b, dtype=float)
+        phi = 0.5 * (self.w_b[1:] + self.w_b[:-1]) * np.diff(self.t)[:, None]
+        ang = np.linalg.norm(phi, axis=1)
+        # sin(a/2)/a without the 0/0: its series below 1e-8 rad
+        k = np.where(ang > 1e-8, np.sin(0.5 * ang) / np.maximum(ang, 1e-300), 0.5)
+        q = np.empty((self.t.size, 4))
+        q[0] = (1.0, 0.0, 0.0, 0.0)
+        q[1:, 0] = np.cos(0.5 * ang)
+        q[1:, 1:] = phi * k[:, None]
+        d = 1
+        while d < q.shape[0]:  # Hillis–Steele inclusive scan: Q_i = Q_{i-d} ⊗ Q_i (earlier on the left)
+            q[d:] = so3.quat_multiply(q[:-d], q[d:])
+            d *= 2
+        self.q = so3.quat_normalize(q)
+
+    def at(self, t: float) -> np.ndarray:
+        """``G(t)`` (3, 3), the last sample's rotation advanced by its rate to ``t``."""
+        i = int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, self.t.size - 1))
+        return self._so3.quat_to_dcm(self.q[i]) @ self._so3.exp(self.w_b[i] * (t - self.t[i]))
+
+    def between(self, t0: float, t1: float) -> np.ndarray:
+        """``ΔC`` with ``C_nb(t1) ≈ C_nb(t0) ΔC`` (raw gyro), shape (3, 3)."""
+        return self.at(t0).T @ self.at(t1)
+
+
+def rigid_heading_fit(t: np.ndarray, dpsi: np.ndarray, sigma: np.ndarray, *, max_rate: float,
+                      tol: float) -> tuple[bool, float]:
+    """Whether heading offsets are those of one heading error drifting with a gyro bias.
+
+    A filter whose heading is wrong sees every correct LOS off by the same angle, which the
+    gyro carries from frame to frame — at most a linear drift over a few seconds (a bias
+    error). A wrong track (terrain, cloud edge, the other deputy's neighbourhood) gives
+    offsets that wander as the scene moves against the deputy. Fit ``δψ = a + b (t − t̄)``
+    (weighted least squares) and accept if ``|b| ≤ max_rate`` and every normalised residual
+    is within ``tol`` (in units of each offset's σ, floored so that a sub-pixel σ does not make
+    the test brittle).
+
+    Parameters
+    ----------
+    t : (K,) s;  dpsi : (K,) rad;  sigma : (K,) rad, 1σ of each offset.
+    max_rate : float
+        Largest believable drift, rad/s (a few gyro turn-on σ).
+    tol : float
+        Largest normalised residual.
+
+    Returns
+    -------
+    ok : bool
+        False with fewer than 3 offsets (two always fit a line).
+    dpsi_last : float
+        The fitted offset at the last time, rad (the correction to apply then).
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.unwrap(np.asarray(dpsi, dtype=float))
+    if t.size < 3:
+        return False, float(y[-1]) if y.size else 0.0
+    w = 1.0 / np.asarray(sigma, dtype=float)
+    A = np.column_stack([np.ones_like(t), t - t.mean()])
+    coef, *_ = np.linalg.lstsq(A * w[:, None], y * w, rcond=None)
+    res = (y - A @ coef) * w
+    last = float(coef[0] + coef[1] * (t[-1] - t.mean()))
+    return bool(abs(coef[1]) <= max_rate and np.max(np.abs(res)) <= tol), math.remainder(last, 2.0 * math.pi)
+
+
+def _los_heading_sigma(m, floor: float) -> float:
+    """1σ of the heading offset one LOS gives, rad: camera LOS and baseline direction, floored."""
+    var_los = float(np.max(np.linalg.eigvalsh(np.asarray(m.R_los, dtype=float)[:2, :2])))
+    var_rho = float(np.trace(np.asarray(m.R_rho, dtype=float))) / float(m.rho_n @ m.rho_n)
+    return max(floor, math.sqrt(max(var_los, 0.0) + var_rho))
+
+
 def _los_heading_offset(C_nb: np.ndarray, m) -> float:
     """Rotation about the vertical (rad) that brings the measured LOS onto the baseline.
 
@@ -845,9 +951,20 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
                 too_late[key] = too_late.get(key, 0) + c
 
         i_yaw = layout.att.start + 2  # δθ_D: the heading error
-        pending, held = None, 0  # LOS waiting for a second one to agree on the alignment
-        mag_vetoed = 0
-        rejected_offsets: list[float] = []  # heading offsets of the current rejection streak
+        gyro = GyroAttitude(imu)
+        sig_floor = math.radians(config.consistency_floor_deg)
+        max_rate = 3.0 * imu.gyro_bias_sigma
+
+        def rigid(ms, C_now, t_now):
+            """:func:`rigid_heading_fit` of LOS against the filter's attitude now carried by the gyro."""
+            dpsi = [_los_heading_offset(C_now @ gyro.between(t_now, x.t), x) for x in ms]
+            return rigid_heading_fit(np.array([x.t for x in ms]), np.array(dpsi),
+                                     np.array([_los_heading_sigma(x, sig_floor) for x in ms]),
+                                     max_rate=max_rate, tol=config.consistency_tol)
+
+        candidates: dict[str, list] = {}  # per deputy: LOS waiting for an alignment
+        mag_vetoed = held = 0
+        rejected: list = []  # the LOS of the current rejection streak
         los_on = False
         mag_used = mag_skipped = 0
         streak = 0
@@ -878,14 +995,18 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
                                 # > 3σ (e.g. a tracker on the wrong deputy: 24° off): not used
                                 mag_vetoed += 1
                                 continue
-                            # two LOS in a row must agree: one wrong detection cannot align
-                            if pending is None or m.t - pending[0] > 5.0 or \
-                                    abs(math.remainder(dpsi - pending[1], 2.0 * math.pi)) > \
-                                    math.radians(config.align_consensus_deg):
-                                pending = (m.t, dpsi)
+                            # the heading is set only by align_count LOS of one deputy that agree
+                            # through the gyro (rigid_heading_fit): one wrong detection, or a wrong
+                            # track wandering over the terrain, cannot set it
+                            c = [x for x in candidates.get(m.source, []) if m.t - x.t <= config.align_window_s]
+                            c.append(m)
+                            candidates[m.source] = c[-config.align_count:]
+                            ok, dpsi = rigid(candidates[m.source], st.C_nb, ekf.t) \
+                                if len(candidates[m.source]) >= config.align_count else (False, 0.0)
+                            if not ok:
                                 held += 1
                                 continue
-                            pending = None
+                            candidates.clear()
                             # heading alignment: the exact rotation about the vertical, then
                             # linear updates from a small residual; the heading variance is
                             # scaled down to align_sigma_deg (congruence: P stays SPD)
@@ -896,31 +1017,26 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
                             D[i_yaw] = min(1.0, math.radians(config.align_sigma_deg) / sig_yaw)
                             ekf = new_filter(st.replace(q_nb=so3.dcm_to_quat(C)), P * np.outer(D, D), ekf.t)
                             streak, los_on = 0, True
+                            rejected.clear()
                             continue
                 r = ekf.update(m)
                 if isinstance(m, LosMeasurement) and r.dof:
                     if r.accepted:
                         streak, los_on = 0, True
-                        rejected_offsets.clear()
+                        rejected.clear()
                     else:
                         streak += 1
-                        yaw_m = 0.0
-                        if config.recover_after:
-                            st_now = ekf.estimate_at(ekf.t)[0]
-                            C_m = st_now.C_nb @ _body_rotation(imu, m.t, ekf.t, st_now.b_g).T
-                            yaw_m = float(so3.dcm_to_euler(C_m)[2])
-                            rejected_offsets.append(_los_heading_offset(C_m, m))
-                            del rejected_offsets[:-config.recover_after]
-                        # a lock-out shows as rejected LOS that agree among themselves (the
-                        # filter is off); scattered ones are wrong detections (the tracker is)
-                        # (the filter drifts while locked out: successive offsets are compared)
-                        jump = max((abs(math.remainder(b - a, 2.0 * math.pi))
-                                    for a, b in zip(rejected_offsets, rejected_offsets[1:])), default=0.0)
-                        if config.recover_after and streak >= config.recover_after and \
-                                jump <= 2.0 * math.radians(config.align_consensus_deg) and \
-                                _mag_agrees(mag_check, m.t, yaw_m + float(np.median(rejected_offsets))):
+                        rejected = (rejected + [m])[-config.recover_after:] if config.recover_after else []
+                        if not (config.recover_after and streak >= config.recover_after):
+                            continue
+                        # a lock-out shows as rejected LOS that agree among themselves through the
+                        # gyro (the filter is off); LOS that wander are a wrong track (the tracker
+                        # is off) and must not reset the filter
+                        st, P = ekf.estimate_at(ekf.t)
+                        ok, dpsi = rigid(rejected, st.C_nb, ekf.t)
+                        C_m = st.C_nb @ gyro.between(ekf.t, m.t)
+                        if ok and _mag_agrees(mag_check, m.t, float(so3.dcm_to_euler(C_m)[2]) + dpsi):
                             # (and the magnetometer does not contradict the heading they imply)
-                            st, P = ekf.estimate_at(ekf.t)
                             P = P.copy()
                             # topped up to recover_sigma_deg, not added: repeated recoveries must
                             # not open the gate to a consistently wrong track
@@ -932,7 +1048,7 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
                             recoveries.append(ekf.t)
                             ekf = new_filter(st, P, ekf.t)
                             streak = 0
-                            rejected_offsets.clear()
+                            rejected.clear()
             st, P = ekf.estimate_at(to)
             out["p_n"][k_out], out["v_n"][k_out], out["q_nb"][k_out] = st.p_n, st.v_n, st.q_nb
             out["b_g"][k_out], out["b_a"][k_out] = st.b_g, st.b_a

@@ -112,11 +112,80 @@ def test_overconfident_start_locks_out_then_recovers(flight120):
     assert off.summary["heading_rmse_deg"] > 1.0  # locked out for good without the recovery
 
 
+def _tracks_from_labels(flight_dir, shift_px):
+    """A ``track.csv`` dict made of the truth labels, pixel ``(u, v) + shift_px(t)``."""
+    fl = Flight.open(flight_dir)
+    lab = fl.labels("chief")
+    m = (lab["in_fov"] == 1) & np.isfinite(lab["u"])
+    t_ns = np.array(lab["t_ns"][m], dtype=np.int64)
+    uv = np.column_stack([lab["u"][m], lab["v"][m]]) + np.array([shift_px(t * 1e-9) for t in t_ns])
+    los = fl.camera("chief").unproject(uv)
+    n = t_ns.size
+    return {"t_ns": t_ns, "target": np.array(lab["target"][m], dtype=object),
+            "status": np.array(["tracked"] * n, dtype=object), "method": np.array(["TM_IN"] * n, dtype=object),
+            "u": uv[:, 0], "v": uv[:, 1], "los_x": los[:, 0], "los_y": los[:, 1], "los_z": los[:, 2],
+            "cov_uu": np.full(n, 0.25), "cov_uv": np.zeros(n), "cov_vv": np.full(n, 0.25),
+            "score": np.full(n, 0.95), "reason": np.array([""] * n, dtype=object)}
+
+
+def test_a_persistent_wrong_track_does_not_reset_the_filter(flight120):
+    # 20 s of a track stuck on the background ~100 px (6°) beside the deputy and wandering with
+    # the scene: every one of its LOS is rejected, and it must not be taken for a lock-out
+    def shift(t):
+        return (100.0 + 25.0 * math.sin(t / 2.0), 10.0 * math.cos(t / 3.0)) if 70.0 <= t < 90.0 else (0.0, 0.0)
+
+    tracks = _tracks_from_labels(flight120, shift)
+    cfg = ChiefConfig.from_name("los-cdgps", los_source="vision")
+    run = run_chief(flight120, cfg, tracks=tracks)
+    n_wrong = int(np.sum((tracks["t_ns"] >= 70e9) & (tracks["t_ns"] < 90e9)))
+    assert n_wrong >= 12  # (the chief's 360° turn at ~75 s hides a few)
+    assert run.summary["los_rejected"] >= n_wrong
+    assert run.summary["recoveries"] == 0
+    assert run.summary["heading_rmse_deg"] < 0.10
+    # the consistency test is what holds it: accept any residual and the wrong track resets the
+    # filter and then aligns it onto itself
+    loose = run_chief(flight120, replace(cfg, consistency_tol=1e6), tracks=tracks)
+    assert loose.summary["recoveries"] >= 1
+    assert loose.summary["heading_rmse_deg"] > 3.0 * run.summary["heading_rmse_deg"]
+
+
+def test_gyro_attitude_matches_the_sample_by_sample_product(flight120):
+    from coopnav.estimation.chief import GyroAttitude, _body_rotation
+
+    imu = cm.load_imu(Flight.open(flight120), "chief")
+    g = GyroAttitude(imu)
+    for t0, t1 in ((3.0, 3.004), (10.02, 17.5), (31.0, 40.0)):  # 40 s: inside a 360° turn (25–31 s)
+        ref = _body_rotation(imu, t0, t1, np.zeros(3))
+        assert np.degrees(np.max(np.abs(so3.log(g.between(t0, t1).T @ ref)))) < 0.01  # vs the 0.1° floor
+
+
+def test_rigid_heading_fit_accepts_a_drift_and_rejects_a_wandering_track():
+    from coopnav.estimation.chief import rigid_heading_fit
+
+    t = np.arange(8.0)
+    sig = np.full(8, math.radians(0.1))
+    rate = math.radians(0.6)  # 3σ of a 0.2°/s turn-on bias
+    drift = math.radians(2.0) + math.radians(0.15) * t + math.radians(0.03) * np.sin(3.0 * t)
+    ok, last = rigid_heading_fit(t, drift, sig, max_rate=rate, tol=4.0)
+    assert ok and abs(last - drift[-1]) < math.radians(0.05)
+    wander = math.radians(6.0) + math.radians(1.3) * np.sin(t / 2.0 + 1.0)
+    assert not rigid_heading_fit(t, wander, sig, max_rate=rate, tol=4.0)[0]
+    too_fast = math.radians(1.0) * t  # 1°/s: not a gyro bias
+    assert not rigid_heading_fit(t, too_fast, sig, max_rate=rate, tol=4.0)[0]
+    assert not rigid_heading_fit(t[:2], drift[:2], sig[:2], max_rate=rate, tol=4.0)[0]  # 2 always fit
+    # offsets across ±180° are one angle
+    wrap = np.full(4, math.pi - 1e-3) + np.array([0.0, 2e-3, 0.0, 2e-3])
+    assert rigid_heading_fit(np.arange(4.0), np.remainder(wrap + math.pi, 2 * math.pi) - math.pi,
+                             np.full(4, 1e-3), max_rate=rate, tol=4.0)[0]
+
+
 def test_outliers_are_rejected_counted_and_harmless(flight120, cdgps_run):
     run = run_chief(flight120, ChiefConfig.from_name("los-cdgps", los_seed=7, los_outlier_frac=0.1))
     n_out = run.summary["los_frames"]["deputy1"]["outliers"]
     assert n_out >= 5
-    assert run.summary["los_rejected"] >= n_out - 1
+    # the gate rejects them all but those that fall in the alignment phase: those are held back
+    # (they break the alignment's consistency test), at most align_count - 1 of them
+    assert run.summary["los_rejected"] >= n_out - (ChiefConfig().align_count - 1)
 
     def applied(s):  # every LOS is held for an alignment, consumed by it, or an update
         return s["los_used"] + s["los_rejected"] + s["los_held_for_alignment"] + s["alignments"]
