@@ -110,7 +110,7 @@ def _profile(fn) -> tuple[dict, list, float]:
 
 def speed(tmp: Path) -> dict:
     fl = _flight(tmp, "ft1", SPEED_SEED, SPEED_DURATION_S)
-    cfg = ch._config_from_options("los-cdgps", {"los": "truth"}, fl)
+    cfg = ch.config_from_options("los-cdgps", {"los": "truth"}, fl)
     rows = {}
     cases = {
         "ekf": lambda: ch.run_chief(fl, cfg),
@@ -168,7 +168,7 @@ def accuracy(tmp: Path, n_seeds: int) -> dict:
                         "batch": gr.run_son(fl, cfg, "batch")}
                 key = "pos_rmse_m"
             else:
-                cfg = ch._config_from_options("los-cdgps", {"los": "truth"}, fl)
+                cfg = ch.config_from_options("los-cdgps", {"los": "truth"}, fl)
                 runs = {"ekf": ch.run_chief(fl, cfg), "isam2": gr.run_chief(fl, cfg, "isam2"),
                         "batch": gr.run_chief(fl, cfg, "batch")}
                 key = "heading_rmse_deg"

@@ -719,7 +719,8 @@ class ChiefRun:
     nis_log: list
 
 
-def _chief_name(flight, name: str | None) -> str:
+def chief_name(flight, name: str | None) -> str:
+    """``name`` if the flight has it, else its one vehicle with role ``chief`` (ValueError otherwise)."""
     if name is not None:
         flight.vehicle(name)
         return name
@@ -752,9 +753,10 @@ class GyroAttitude:
 
     ``G(t) = C_{b(t_0) b(t)}`` is the product of the sample-to-sample rotations (trapezoid
     rates), computed once for the whole flight by a parallel prefix product of quaternions
-    (``⌈log₂ N⌉`` vectorised passes instead of an N-step Python loop). Bias and earth rate are
-    left in on purpose: over the ≤ 10–20 s windows it is used for they make a heading drift that
-    is linear in time, which :func:`rigid_heading_fit` absorbs.
+    (``⌈log₂ N⌉`` vectorised passes instead of an N-step Python loop). A bias estimate is
+    removed afterwards, to first order (:meth:`between`); what is left of it, and the earth
+    rate, make a heading drift that is linear in time over the ≤ 10–20 s windows this is used
+    for, which :func:`rigid_heading_fit` absorbs.
 
     Parameters
     ----------
@@ -787,9 +789,16 @@ class GyroAttitude:
         i = int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, self.t.size - 1))
         return self._so3.quat_to_dcm(self.q[i]) @ self._so3.exp(self.w_b[i] * (t - self.t[i]))
 
-    def between(self, t0: float, t1: float) -> np.ndarray:
-        """``ΔC`` with ``C_nb(t1) ≈ C_nb(t0) ΔC`` (raw gyro), shape (3, 3)."""
-        return self.at(t0).T @ self.at(t1)
+    def between(self, t0: float, t1: float, b_g=None) -> np.ndarray:
+        """``ΔC`` with ``C_nb(t1) ≈ C_nb(t0) ΔC``, shape (3, 3).
+
+        ``b_g`` (3,) rad/s, optional: a gyro bias removed as ``exp(−b_g (t1 − t0))`` on the
+        right — exact about the body axis the bias lies along while the body turns about it
+        (the heading, in level flight), first order otherwise."""
+        C = self.at(t0).T @ self.at(t1)
+        if b_g is not None:
+            C = C @ self._so3.exp(-np.asarray(b_g, dtype=float) * (t1 - t0))
+        return C
 
 
 def rigid_heading_fit(t: np.ndarray, dpsi: np.ndarray, sigma: np.ndarray, *, max_rate: float,
@@ -891,7 +900,7 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
 
     with Stopwatch() as sw_load:
         flight = flight_dir if isinstance(flight_dir, Flight) else Flight.open(flight_dir)
-        chief = _chief_name(flight, config.vehicle)
+        chief = chief_name(flight, config.vehicle)
         imu = cm.load_imu(flight, chief)
         fixes = cm.load_gnss_fixes(flight, chief)
         ahrs = cm.ahrs_attitude(flight, chief)
@@ -955,14 +964,21 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
         sig_floor = math.radians(config.consistency_floor_deg)
         max_rate = 3.0 * imu.gyro_bias_sigma
 
-        def rigid(ms, C_now, t_now):
-            """:func:`rigid_heading_fit` of LOS against the filter's attitude now carried by the gyro."""
-            dpsi = [_los_heading_offset(C_now @ gyro.between(t_now, x.t), x) for x in ms]
+        def rigid(ms, C_now, t_now, b_g):
+            """:func:`rigid_heading_fit` of LOS against the filter's attitude now carried by the gyro.
+
+            The last accepted LOS, if recent, joins them: a filter that drifted away from the
+            truth did so continuously from it, whereas a track that slid off the deputy jumps
+            away from it (its offsets may drift linearly too, like a bias would)."""
+            if last_accepted is not None and ms[0].t - last_accepted.t <= config.align_window_s:
+                ms = [last_accepted, *ms]
+            dpsi = [_los_heading_offset(C_now @ gyro.between(t_now, x.t, b_g), x) for x in ms]
             return rigid_heading_fit(np.array([x.t for x in ms]), np.array(dpsi),
                                      np.array([_los_heading_sigma(x, sig_floor) for x in ms]),
                                      max_rate=max_rate, tol=config.consistency_tol)
 
         candidates: dict[str, list] = {}  # per deputy: LOS waiting for an alignment
+        last_accepted = None  # the last LOS the filter accepted
         mag_vetoed = held = 0
         rejected: list = []  # the LOS of the current rejection streak
         los_on = False
@@ -1001,7 +1017,7 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
                             c = [x for x in candidates.get(m.source, []) if m.t - x.t <= config.align_window_s]
                             c.append(m)
                             candidates[m.source] = c[-config.align_count:]
-                            ok, dpsi = rigid(candidates[m.source], st.C_nb, ekf.t) \
+                            ok, dpsi = rigid(candidates[m.source], st.C_nb, ekf.t, st.b_g) \
                                 if len(candidates[m.source]) >= config.align_count else (False, 0.0)
                             if not ok:
                                 held += 1
@@ -1022,18 +1038,19 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
                 r = ekf.update(m)
                 if isinstance(m, LosMeasurement) and r.dof:
                     if r.accepted:
-                        streak, los_on = 0, True
+                        streak, los_on, last_accepted = 0, True, m
                         rejected.clear()
                     else:
                         streak += 1
-                        rejected = (rejected + [m])[-config.recover_after:] if config.recover_after else []
+                        # the whole streak (bounded), so that it is judged from where it began
+                        rejected = (rejected + [m])[-6 * config.recover_after:] if config.recover_after else []
                         if not (config.recover_after and streak >= config.recover_after):
                             continue
                         # a lock-out shows as rejected LOS that agree among themselves through the
                         # gyro (the filter is off); LOS that wander are a wrong track (the tracker
                         # is off) and must not reset the filter
                         st, P = ekf.estimate_at(ekf.t)
-                        ok, dpsi = rigid(rejected, st.C_nb, ekf.t)
+                        ok, dpsi = rigid(rejected, st.C_nb, ekf.t, st.b_g)
                         C_m = st.C_nb @ gyro.between(ekf.t, m.t)
                         if ok and _mag_agrees(mag_check, m.t, float(so3.dcm_to_euler(C_m)[2]) + dpsi):
                             # (and the magnetometer does not contradict the heading they imply)
@@ -1189,7 +1206,19 @@ def monte_carlo(preset: str, seeds, workdir, config: ChiefConfig = ChiefConfig()
 # ------------------------------------------------------------------------------ CLI glue
 
 
-def _config_from_options(config_name: str, opts: dict, flight) -> ChiefConfig:
+def config_from_options(config_name: str, opts: dict, flight) -> ChiefConfig:
+    """The :class:`ChiefConfig` of a named configuration and the CLI options (``estimate``,
+    ``compare``, ``run`` and the graph case share it).
+
+    Parameters
+    ----------
+    config_name : str
+        A key of :data:`CONFIGS`.
+    opts : dict
+        CLI options: ``los`` (None/"auto": vision for a flight with images, else truth),
+        ``seed``, ``no_mag``, ``init_yaw_deg`` and the other ``estimate`` options.
+    flight : coopnav.io.Flight
+    """
     los_source = opts.get("los")
     if los_source in (None, "auto"):
         los_source = "vision" if flight.meta.images else "truth"
@@ -1255,7 +1284,7 @@ def estimate(flight_dir, method: str = "ekf", **opts) -> dict:
         name = "los-dgps" if opts.get("relpos") == "dgps" else "los-cdgps"
     elif opts.get("relpos") is not None and CONFIGS.get(name, {}).get("relpos", opts["relpos"]) != opts["relpos"]:
         raise ValueError(f"--relpos {opts['relpos']} contradicts --config {name}")
-    cfg = _config_from_options(name, opts, flight)
+    cfg = config_from_options(name, opts, flight)
     run = run_chief(flight, cfg)
     out = opts.get("out")
     if out is not None:
@@ -1295,7 +1324,7 @@ def compare(flight_dir, methods=None, configs=None, **opts) -> list[dict]:
         for name in configs:
             o = dict(opts)
             o.pop("relpos", None)
-            cfg = _config_from_options(name, o, flight)
+            cfg = config_from_options(name, o, flight)
             run = run_chief(flight, cfg)
             paths = _write_outputs(flight_dir, run, method, f"chief_{method}_{name}")
             rows.append({"method": method, "config": name, **run.summary, **paths})

@@ -191,7 +191,7 @@ def run_chief(flight_dir, config=None, method: str = "isam2", graph: GraphConfig
     config = config if config is not None else ch.ChiefConfig()
     with Stopwatch() as sw_load:
         flight = flight_dir if isinstance(flight_dir, Flight) else Flight.open(flight_dir)
-        chief = ch._chief_name(flight, config.vehicle)
+        chief = ch.chief_name(flight, config.vehicle)
         imu = cm.load_imu(flight, chief)
         fixes = cm.load_gnss_fixes(flight, chief)
         ahrs = cm.ahrs_attitude(flight, chief)
@@ -513,7 +513,7 @@ def estimate(flight_dir, case: str, method: str = "isam2", **opts) -> dict:
         elif (opts.get("relpos") is not None
               and ch.CONFIGS.get(name, {}).get("relpos", opts["relpos"]) != opts["relpos"]):
             raise ValueError(f"--relpos {opts['relpos']} contradicts --config {name}")
-        run = run_chief(flight, ch._config_from_options(name, opts, flight), method, graph)
+        run = run_chief(flight, ch.config_from_options(name, opts, flight), method, graph)
     elif case == "son":
         from coopnav.estimation import son as sn
 
@@ -569,7 +569,7 @@ def compare(flight_dir, case: str, methods=None, configs=None, **opts) -> list[d
             for name in configs or ch.CONFIGS:
                 o = dict(opts)
                 o.pop("relpos", None)
-                run = run_chief(flight, ch._config_from_options(name, o, flight), method, graph)
+                run = run_chief(flight, ch.config_from_options(name, o, flight), method, graph)
                 path = write_results_csv(flight_dir / "results" / f"chief_{method}_{name}.csv", run.t_ns,
                                          run.estimates, run.layout)
                 rows.append({"method": method, "config": name, **run.summary, "results_csv": str(path)})

@@ -359,7 +359,7 @@ def _run_estimation(case: str, flight, method: str, config: str, opts: Mapping, 
         from coopnav.estimation import chief as ch
 
         o.pop("relpos", None)
-        cfg = ch._config_from_options(config, o, flight)
+        cfg = ch.config_from_options(config, o, flight)
         if method in GRAPH_METHODS:
             return gr.run_chief(flight, cfg, method, gr._graph_config(o))
         return ch.run_chief(flight, cfg)

@@ -14,10 +14,10 @@ vehicles:
     sensors: [imu0, mag0, baro0, ahrs0, gnss0, cam0]
     targets: [deputy1]
     gnss_antenna_b: [0.0, 0.0, -0.10]
-    # ADIS16448 (the EuRoC IMU) with the accelerometer bias drift of its datasheet (in-run
-    # stability 0.25 mg ~ 3.5e-4 m/s^3/sqrt(Hz) over 100 s) instead of EuRoC's Kalibr figure
-    # (3e-3, inflated ~10x for filter tuning); docs/scenarios.md "IMU grade".
-    imu: {rate_hz: 100, accelerometer_random_walk: 3.5e-4}
+    # ADIS16448 (the EuRoC IMU) with the bias drifts of its datasheet (in-run stability 14.5 deg/h
+    # and 0.25 mg ~ 1.0e-5 rad/s^2/sqrt(Hz) and 3.5e-4 m/s^3/sqrt(Hz) over 100 s) instead of
+    # EuRoC's Kalibr figures (2x and 9x those); docs/scenarios.md "IMU grade".
+    imu: {rate_hz: 100, gyroscope_random_walk: 1.0e-5, accelerometer_random_walk: 3.5e-4}
     mag: {heading_error_deg: 4.0}
     ahrs: {heading_bias_deg: 14.0, heading_bias_sigma_deg: 3.0, heading_sigma_deg: 15.0,
            heading_tau_s: 66.0, tilt_sigma_deg: 0.55, tilt_tau_s: 15.0, noise_deg: 0.35}

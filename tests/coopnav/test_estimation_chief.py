@@ -128,12 +128,19 @@ def _tracks_from_labels(flight_dir, shift_px):
             "score": np.full(n, 0.95), "reason": np.array([""] * n, dtype=object)}
 
 
-def test_a_persistent_wrong_track_does_not_reset_the_filter(flight120):
-    # 20 s of a track stuck on the background ~100 px (6°) beside the deputy and wandering with
-    # the scene: every one of its LOS is rejected, and it must not be taken for a lock-out
-    def shift(t):
-        return (100.0 + 25.0 * math.sin(t / 2.0), 10.0 * math.cos(t / 3.0)) if 70.0 <= t < 90.0 else (0.0, 0.0)
+def _wander(t):  # a track stuck on the background ~100 px (6°) beside the deputy, moving with the scene
+    return (100.0 + 25.0 * math.sin(t / 2.0), 10.0 * math.cos(t / 3.0)) if 70.0 <= t < 90.0 else (0.0, 0.0)
 
+
+def _slide(t):  # a template that jumped 30 px off the deputy and slides on steadily (0.4°/s, like a bias)
+    return (30.0 + 7.0 * (t - 70.0), 0.0) if 70.0 <= t < 90.0 else (0.0, 0.0)
+
+
+@pytest.mark.parametrize("shift", [_wander, _slide], ids=["wandering", "sliding"])
+def test_a_persistent_wrong_track_does_not_reset_the_filter(flight120, shift):
+    # 20 s of a wrong track: every one of its LOS is rejected, and it must not be taken for a
+    # lock-out (the sliding one drifts like a gyro bias would, but it jumped off the last
+    # accepted LOS: a drifting filter does not)
     tracks = _tracks_from_labels(flight120, shift)
     cfg = ChiefConfig.from_name("los-cdgps", los_source="vision")
     run = run_chief(flight120, cfg, tracks=tracks)

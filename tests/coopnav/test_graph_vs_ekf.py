@@ -33,7 +33,7 @@ CHIEF_SEED, SON_SEED = 611, 612  # not the presets' seeds
 def chief_runs(sim_flight):
     path = sim_flight("ft1", CHIEF_SEED, duration_s=90.0)
     flight = Flight.open(path)
-    cfg = ch._config_from_options("los-cdgps", {"los": "truth"}, flight)
+    cfg = ch.config_from_options("los-cdgps", {"los": "truth"}, flight)
     return path, {"ekf": ch.run_chief(flight, cfg), "isam2": gr.run_chief(flight, cfg, "isam2"),
                   "batch": gr.run_chief(flight, cfg, "batch")}
 
