@@ -753,10 +753,11 @@ class GyroAttitude:
 
     ``G(t) = C_{b(t_0) b(t)}`` is the product of the sample-to-sample rotations (trapezoid
     rates), computed once for the whole flight by a parallel prefix product of quaternions
-    (``⌈log₂ N⌉`` vectorised passes instead of an N-step Python loop). A bias estimate is
-    removed afterwards, to first order (:meth:`between`); what is left of it, and the earth
-    rate, make a heading drift that is linear in time over the ≤ 10–20 s windows this is used
-    for, which :func:`rigid_heading_fit` absorbs.
+    (``⌈log₂ N⌉`` vectorised passes instead of an N-step Python loop), with its running
+    integral ``S(t) = ∫ G dτ`` so that a bias estimate can be removed afterwards
+    (:meth:`between`). What is left of the bias, and the earth rate, make a heading drift that
+    is linear in time over the ≤ 10–20 s windows this is used for, which
+    :func:`rigid_heading_fit` absorbs.
 
     Parameters
     ----------
@@ -782,22 +783,33 @@ class GyroAttitude:
         while d < q.shape[0]:  # Hillis–Steele inclusive scan: Q_i = Q_{i-d} ⊗ Q_i (earlier on the left)
             q[d:] = so3.quat_multiply(q[:-d], q[d:])
             d *= 2
-        self.q = so3.quat_normalize(q)
+        self.G = so3.quat_to_dcm(q)
+        self.S = np.zeros_like(self.G)
+        self.S[1:] = np.cumsum(0.5 * (self.G[1:] + self.G[:-1]) * np.diff(self.t)[:, None, None], axis=0)
+
+    def _index(self, t: float) -> int:
+        return int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, self.t.size - 1))
 
     def at(self, t: float) -> np.ndarray:
         """``G(t)`` (3, 3), the last sample's rotation advanced by its rate to ``t``."""
-        i = int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, self.t.size - 1))
-        return self._so3.quat_to_dcm(self.q[i]) @ self._so3.exp(self.w_b[i] * (t - self.t[i]))
+        i = self._index(t)
+        return self.G[i] @ self._so3.exp(self.w_b[i] * (t - self.t[i]))
+
+    def integral(self, t: float) -> np.ndarray:
+        """``S(t) = ∫₀ᵗ G dτ`` (3, 3), s."""
+        i = self._index(t)
+        return self.S[i] + self.G[i] * (t - self.t[i])
 
     def between(self, t0: float, t1: float, b_g=None) -> np.ndarray:
         """``ΔC`` with ``C_nb(t1) ≈ C_nb(t0) ΔC``, shape (3, 3).
 
-        ``b_g`` (3,) rad/s, optional: a gyro bias removed as ``exp(−b_g (t1 − t0))`` on the
-        right — exact about the body axis the bias lies along while the body turns about it
-        (the heading, in level flight), first order otherwise."""
-        C = self.at(t0).T @ self.at(t1)
+        ``b_g`` (3,) rad/s, optional: a gyro bias removed to first order in ``b_g`` but for
+        any rotation in between (360° turns included): the body-frame bias integrated in the
+        frame of ``t1``, ``ΔC_raw exp(−G(t1)ᵀ (S(t1) − S(t0)) b_g)``."""
+        G1 = self.at(t1)
+        C = self.at(t0).T @ G1
         if b_g is not None:
-            C = C @ self._so3.exp(-np.asarray(b_g, dtype=float) * (t1 - t0))
+            C = C @ self._so3.exp(-G1.T @ (self.integral(t1) - self.integral(t0)) @ np.asarray(b_g, dtype=float))
         return C
 
 

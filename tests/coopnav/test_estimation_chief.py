@@ -161,9 +161,16 @@ def test_gyro_attitude_matches_the_sample_by_sample_product(flight120):
 
     imu = cm.load_imu(Flight.open(flight120), "chief")
     g = GyroAttitude(imu)
-    for t0, t1 in ((3.0, 3.004), (10.02, 17.5), (31.0, 40.0)):  # 40 s: inside a 360° turn (25–31 s)
-        ref = _body_rotation(imu, t0, t1, np.zeros(3))
+    for t0, t1 in ((3.0, 3.004), (10.02, 17.5), (31.0, 40.0), (40.0, 31.0)):  # a 360° turn at 25–31 s
+        ref = _body_rotation(imu, min(t0, t1), max(t0, t1), np.zeros(3))
+        ref = ref if t1 >= t0 else ref.T
         assert np.degrees(np.max(np.abs(so3.log(g.between(t0, t1).T @ ref)))) < 0.01  # vs the 0.1° floor
+    # a bias of turn-on size removed to first order in the bias, across a 360° turn too
+    b_g = np.radians([0.1, -0.1, 0.2])
+    for t0, t1 in ((10.02, 17.5), (20.0, 32.0), (32.0, 20.0)):
+        ref = _body_rotation(imu, min(t0, t1), max(t0, t1), b_g)
+        ref = ref if t1 >= t0 else ref.T
+        assert np.degrees(np.max(np.abs(so3.log(g.between(t0, t1, b_g).T @ ref)))) < 0.02
 
 
 def test_rigid_heading_fit_accepts_a_drift_and_rejects_a_wandering_track():
