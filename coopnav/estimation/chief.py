@@ -890,6 +890,127 @@ def _merge_counts(total: dict, counts: dict) -> None:
         t["rejected"] += v["rejected"]
 
 
+@dataclass(frozen=True, eq=False)
+class ChiefInputs:
+    """Everything a chief estimator reads from a flight, and the measurement streams built from it.
+
+    Shared by the EKF (:func:`run_chief`) and the factor graph
+    (:func:`coopnav.estimation.graph.run_chief`), so that both see the same measurements.
+
+    Attributes
+    ----------
+    flight : coopnav.io.Flight
+    chief : str
+    imu, fixes, ahrs, truth
+        :mod:`coopnav.estimation.common` readers' outputs.
+    env, ecef
+        :func:`coopnav.estimation.common.environment`.
+    meas : list
+        GNSS, magnetometer (if used) and LOS measurements, unsorted.
+    arrival : ndarray (len(meas),)
+        When each becomes available, s (a LOS waits for the baseline after its frame).
+    mags : list of filters.measurements.MagHeading
+    los : LosBuild
+    state0, P0, t0
+        :func:`coopnav.estimation.common.initial_state`.
+    t_out_ns : ndarray int64
+        Output stamps.
+    load_s : float
+        Wall time of reading the flight, s.
+    build : Stopwatch
+        Time of building the streams (part of an estimator's ``runtime_s``).
+    """
+
+    flight: object
+    chief: str
+    imu: object
+    fixes: object
+    ahrs: object
+    truth: object
+    env: object
+    ecef: object
+    meas: list
+    arrival: np.ndarray
+    mags: list
+    los: LosBuild
+    state0: object
+    P0: np.ndarray
+    t0: float
+    t_out_ns: np.ndarray
+    load_s: float
+    build: Stopwatch
+
+
+def chief_inputs(flight_dir, config: ChiefConfig, layout, *, tracks=None) -> ChiefInputs:
+    """Read a flight and build the chief's measurement streams and initial state (see :class:`ChiefInputs`).
+
+    The reading is timed into ``load_s``, the stream building into ``build`` (which
+    :func:`chief_summary` counts in ``runtime_s``).
+    """
+    from coopnav.estimation import common as cm
+    from coopnav.io import Flight
+
+    with Stopwatch() as sw_load:
+        flight = flight_dir if isinstance(flight_dir, Flight) else Flight.open(flight_dir)
+        chief = chief_name(flight, config.vehicle)
+        imu = cm.load_imu(flight, chief)
+        fixes = cm.load_gnss_fixes(flight, chief)
+        ahrs = cm.ahrs_attitude(flight, chief)
+        truth = cm.load_truth(flight, chief)
+        env, ecef = cm.environment(flight)
+        if config.los.source == "vision" and tracks is None:
+            tracks = vision_tracks(flight.root)
+    with Stopwatch() as sw_build:
+        meas = cm.gnss_measurements(fixes)
+        mags = []
+        if config.use_mag and "mag0" in flight.vehicle(chief).sensors:
+            mags = cm.mag_headings(flight, chief, config.mag, ahrs=ahrs)
+        meas += mags
+        los = build_los(flight, chief, imu, fixes, config.los, tracks=tracks)
+        arrival = np.concatenate([np.array([m.t for m in meas], dtype=float), los.arrival])
+        meas += los.measurements
+        state0, P0, t0 = cm.initial_state(imu, fixes, ahrs, config.init, layout)
+        t_out_ns = cm.output_times(imu, t0, config.output_rate_hz)
+    return ChiefInputs(flight, chief, imu, fixes, ahrs, truth, env, ecef, meas, arrival, mags, los, state0, P0, t0,
+                       t_out_ns, sw_load.wall, sw_build)
+
+
+def chief_summary(inp: ChiefInputs, config: ChiefConfig, metrics: dict, counts: dict, est, layout, sw_run,
+                  **extra) -> dict:
+    """The summary keys every chief estimator reports, then ``extra`` (estimator-specific).
+
+    ``runtime_s`` and ``cpu_s`` are ``sw_run``'s plus the stream building's (``inp.build``).
+    """
+    t_out = inp.t_out_ns * 1e-9
+    duration = float(t_out[-1] - t_out[0]) if t_out.size else 0.0
+    wall, cpu = sw_run.wall + inp.build.wall, sw_run.cpu + inp.build.cpu
+    los_c = counts.get("los", {"used": 0, "rejected": 0})
+    summary = {k: v for k, v in metrics.items() if k != "series"}
+    summary.update({
+        "los_used": los_c["used"],
+        "los_rejected": los_c["rejected"],
+        "converge_s": config.converge_s,
+        "runtime_s": wall,
+        "realtime_factor": duration / wall if wall > 0 else float("inf"),
+        "cpu_s": cpu,
+        "load_s": inp.load_s,
+        "duration_s": duration,
+        "config": config.name,
+        "los": config.los.source,
+        "relpos": config.los.relpos if config.los.source != "none" else None,
+        "mag": config.use_mag,
+        "mag_available": len(inp.mags),
+        "los_frames": inp.los.frames,
+        "counts": counts,
+        "seed": config.los.seed,
+    })
+    summary.update(extra)
+    M = t_out.size
+    final_sig = np.degrees(np.sqrt(np.diag(est.P[-1][layout.att, layout.att]))) if M else np.full(3, np.nan)
+    summary["final_sigma_att_deg"] = final_sig.tolist()
+    return summary
+
+
 def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -> ChiefRun:
     """Run the chief filter over a flight.
 
@@ -905,42 +1026,21 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
     ChiefRun
     """
     from coopnav.estimation import common as cm
-    from coopnav.io import Flight
     from filters import so3
     from filters.errorstate import ErrorStateEKF, Estimates, StateLayout
     from filters.measurements import LosMeasurement, MagHeading
 
-    with Stopwatch() as sw_load:
-        flight = flight_dir if isinstance(flight_dir, Flight) else Flight.open(flight_dir)
-        chief = chief_name(flight, config.vehicle)
-        imu = cm.load_imu(flight, chief)
-        fixes = cm.load_gnss_fixes(flight, chief)
-        ahrs = cm.ahrs_attitude(flight, chief)
-        truth = cm.load_truth(flight, chief)
-        env, ecef = cm.environment(flight)
-        if config.los.source == "vision" and tracks is None:
-            tracks = vision_tracks(flight.root)
     layout = StateLayout()
+    inp = chief_inputs(flight_dir, config, layout, tracks=tracks)
+    imu, env, ecef, meas, arrival = inp.imu, inp.env, inp.ecef, inp.meas, inp.arrival
+    state0, P0, t0, t_out_ns = inp.state0, inp.P0, inp.t0, inp.t_out_ns
     with Stopwatch() as sw_run:
-        meas = cm.gnss_measurements(fixes)
-        arrival = [m.t for m in meas]
-        n_mag = 0
         mag_check = None  # (t, yaw, σ of one sample) for the integrity check of alignments
-        if config.use_mag and "mag0" in flight.vehicle(chief).sensors:
-            mags = cm.mag_headings(flight, chief, config.mag, ahrs=ahrs)
-            meas += mags
-            arrival += [m.t for m in mags]
-            n_mag = len(mags)
-            if mags:
-                k = correlation_inflation(1.0 / config.mag.rate_hz, config.mag.disturbance_tau_s)
-                var_d = math.radians(config.mag.disturbance_sigma_deg) ** 2
-                sig = np.sqrt(np.maximum(np.array([m.sigma for m in mags]) ** 2 - var_d * (k - 1.0), var_d))
-                mag_check = (np.array([m.t for m in mags]), np.array([m.yaw for m in mags]), sig)
-        los = build_los(flight, chief, imu, fixes, config.los, tracks=tracks)
-        meas += los.measurements
-        arrival = np.concatenate([np.asarray(arrival, dtype=float), los.arrival])
-        state0, P0, t0 = cm.initial_state(imu, fixes, ahrs, config.init, layout)
-        t_out_ns = cm.output_times(imu, t0, config.output_rate_hz)
+        if inp.mags:
+            k = correlation_inflation(1.0 / config.mag.rate_hz, config.mag.disturbance_tau_s)
+            var_d = math.radians(config.mag.disturbance_sigma_deg) ** 2
+            sig = np.sqrt(np.maximum(np.array([m.sigma for m in inp.mags]) ** 2 - var_d * (k - 1.0), var_d))
+            mag_check = (np.array([m.t for m in inp.mags]), np.array([m.yaw for m in inp.mags]), sig)
 
         def new_filter(state, P, t):
             f = ErrorStateEKF(state, P, t, env, imu.noise, layout=layout, ecef=ecef, gate_prob=config.gate_prob,
@@ -1085,41 +1185,13 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
             Ps[k_out] = P
         flush()
         est = Estimates(t=t_out.copy(), P=Ps, **out)
-    metrics = cm.error_metrics(t_out_ns, est, truth, layout, config.converge_s)
-    duration = float(t_out[-1] - t_out[0]) if t_out.size else 0.0
-    los_c = counts.get("los", {"used": 0, "rejected": 0})
-    summary = {k: v for k, v in metrics.items() if k != "series"}
-    summary.update({
-        "los_used": los_c["used"],
-        "los_rejected": los_c["rejected"],
-        "converge_s": config.converge_s,
-        "runtime_s": sw_run.wall,
-        "realtime_factor": duration / sw_run.wall if sw_run.wall > 0 else float("inf"),
-        "cpu_s": sw_run.cpu,
-        "load_s": sw_load.wall,
-        "duration_s": duration,
-        "config": config.name,
-        "los": config.los.source,
-        "relpos": config.los.relpos if config.los.source != "none" else None,
-        "mag": config.use_mag,
-        "mag_used": mag_used,
-        "mag_skipped": mag_skipped,
-        "mag_available": n_mag,
-        "los_frames": los.frames,
-        "counts": counts,
-        "late_replayed": late_replayed,
-        "too_late": too_late,
-        "recoveries": len(recoveries),
-        "alignments": len(alignments),
-        "los_held_for_alignment": held,
-        "alignments_vetoed_by_mag": mag_vetoed,
-        "alignment_deg": [a for _, a in alignments],
-        "recovery_times_s": recoveries,
-        "engine": config.engine,
-        "seed": config.los.seed,
-    })
-    final_sig = np.degrees(np.sqrt(np.diag(Ps[-1][layout.att, layout.att]))) if M else np.full(3, np.nan)
-    summary["final_sigma_att_deg"] = final_sig.tolist()
+    metrics = cm.error_metrics(t_out_ns, est, inp.truth, layout, config.converge_s)
+    summary = chief_summary(
+        inp, config, metrics, counts, est, layout, sw_run,
+        mag_used=mag_used, mag_skipped=mag_skipped, late_replayed=late_replayed, too_late=too_late,
+        recoveries=len(recoveries), alignments=len(alignments), los_held_for_alignment=held,
+        alignments_vetoed_by_mag=mag_vetoed, alignment_deg=[a for _, a in alignments],
+        recovery_times_s=recoveries, engine=config.engine)
     return ChiefRun(t_out_ns, est, layout, metrics, summary, counts, nis_log)
 
 

@@ -184,81 +184,39 @@ def run_chief(flight_dir, config=None, method: str = "isam2", graph: GraphConfig
     """
     from coopnav.estimation import chief as ch
     from coopnav.estimation import common as cm
-    from coopnav.io import Flight
     from filters.errorstate import StateLayout
     from filters.graph.builder import keyframe_times
 
     config = config if config is not None else ch.ChiefConfig()
-    with Stopwatch() as sw_load:
-        flight = flight_dir if isinstance(flight_dir, Flight) else Flight.open(flight_dir)
-        chief = ch.chief_name(flight, config.vehicle)
-        imu = cm.load_imu(flight, chief)
-        fixes = cm.load_gnss_fixes(flight, chief)
-        ahrs = cm.ahrs_attitude(flight, chief)
-        truth = cm.load_truth(flight, chief)
-        env, ecef = cm.environment(flight)
-        if config.los.source == "vision" and tracks is None:
-            tracks = ch.vision_tracks(flight.root)
     layout = StateLayout()
+    # the measurement streams and initialisation of the EKF (coopnav.estimation.chief.run_chief)
+    inp = ch.chief_inputs(flight_dir, config, layout, tracks=tracks)
+    imu, t_out_ns = inp.imu, inp.t_out_ns
     with Stopwatch() as sw_run:
-        # the measurement streams of run_chief, unchanged
-        meas = cm.gnss_measurements(fixes)
-        arrival = [m.t for m in meas]
-        n_mag = 0
-        if config.use_mag and "mag0" in flight.vehicle(chief).sensors:
-            mags = cm.mag_headings(flight, chief, config.mag, ahrs=ahrs)
-            meas += mags
-            arrival += [m.t for m in mags]
-            n_mag = len(mags)
-        los = ch.build_los(flight, chief, imu, fixes, config.los, tracks=tracks)
-        meas += los.measurements
-        arrival = np.concatenate([np.asarray(arrival, dtype=float), los.arrival])
-        state0, P0, t0 = cm.initial_state(imu, fixes, ahrs, config.init, layout)
-        t_out_ns = cm.output_times(imu, t0, config.output_rate_hz)
         t_out = t_out_ns * 1e-9
-        kf = keyframe_times(t0, keyframe_epochs(flight, chief, graph.keyframes), float(imu.t[-1]), graph.max_gap_s)
-        nav = _graph_parts(imu, env, kf, graph, ecef=ecef)
-        run, est, counts, stats = _solve(nav, state0, P0, layout, meas, arrival, t_out, method, graph,
-                                         config.gate_prob, mag_until_los=bool(config.use_mag and los.measurements))
-    metrics = cm.error_metrics(t_out_ns, est, truth, layout, config.converge_s)
-    duration = float(t_out[-1] - t_out[0]) if t_out.size else 0.0
-    los_c = counts.get("los", {"used": 0, "rejected": 0})
+        kf = keyframe_times(inp.t0, keyframe_epochs(inp.flight, inp.chief, graph.keyframes), float(imu.t[-1]),
+                            graph.max_gap_s)
+        nav = _graph_parts(imu, inp.env, kf, graph, ecef=inp.ecef)
+        run, est, counts, stats = _solve(nav, inp.state0, inp.P0, layout, inp.meas, inp.arrival, t_out, method, graph,
+                                         config.gate_prob,
+                                         mag_until_los=bool(config.use_mag and inp.los.measurements))
+    metrics = cm.error_metrics(t_out_ns, est, inp.truth, layout, config.converge_s)
     mag_used = counts.get("mag", {"used": 0, "rejected": 0})
-    summary = {k: v for k, v in metrics.items() if k != "series"}
-    summary.update({
-        "los_used": los_c["used"],
-        "los_rejected": los_c["rejected"],
-        "converge_s": config.converge_s,
-        "runtime_s": sw_run.wall,
-        "realtime_factor": duration / sw_run.wall if sw_run.wall > 0 else float("inf"),
-        "cpu_s": sw_run.cpu,
-        "load_s": sw_load.wall,
-        "duration_s": duration,
-        "config": config.name,
-        "los": config.los.source,
-        "relpos": config.los.relpos if config.los.source != "none" else None,
-        "mag": config.use_mag,
-        "mag_used": mag_used["used"] + mag_used["rejected"],
-        "mag_skipped": run.skipped.get("mag_after_los", 0),
-        "mag_available": n_mag,
-        "los_frames": los.frames,
-        "counts": counts,
-        "late_replayed": 0,
-        "too_late": {k: v for k, v in run.skipped.items() if k != "mag_after_los"},
-        "recoveries": 0,
-        "alignments": 0,
-        "engine": f"gtsam-{method}",
-        "seed": config.los.seed,
-        "method": method,
-        "keyframes": int(nav.keyframes.size),
-        "keyframe_policy": graph.keyframes,
-        "robust": graph.robust,
-        "bias_model": _bias_model(imu),
-        "graph_stats": stats,
-    })
-    M = t_out.size
-    final_sig = (np.degrees(np.sqrt(np.diag(est.P[-1][layout.att, layout.att]))) if M else np.full(3, np.nan))
-    summary["final_sigma_att_deg"] = final_sig.tolist()
+    summary = ch.chief_summary(
+        inp, config, metrics, counts, est, layout, sw_run,
+        mag_used=mag_used["used"] + mag_used["rejected"],
+        mag_skipped=run.skipped.get("mag_after_los", 0),
+        late_replayed=0,
+        too_late={k: v for k, v in run.skipped.items() if k != "mag_after_los"},
+        recoveries=0,
+        alignments=0,
+        engine=f"gtsam-{method}",
+        method=method,
+        keyframes=int(nav.keyframes.size),
+        keyframe_policy=graph.keyframes,
+        robust=graph.robust,
+        bias_model=_bias_model(imu),
+        graph_stats=stats)
     return ch.ChiefRun(t_out_ns, est, layout, metrics, summary, counts, [])
 
 
