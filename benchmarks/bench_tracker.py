@@ -28,10 +28,14 @@ the folder is absent; read in place, never copied). Templates: ``--templates DB`
 shipped ``data/templates``, else a development database built from flights simulated with
 seeds 7101–7103 into ``benchmarks/out/templates``.
 
+On a real sequence ours is timed twice, before and after the peers, and the mean is reported
+(both runs are kept in the JSON): the machine's load then weighs on both sides alike.
+``--seeds N`` also runs ours with hint seeds 1…N−1 (the hint errors are random: CD range).
+
 Usage::
 
     python benchmarks/bench_tracker.py [--flights DIR ...] [--templates DB] [--no-sim]
-        [--no-real] [--duration S]
+        [--no-real] [--duration S] [--seeds N]
 
 Prints a table and writes ``benchmarks/out/bench_tracker.json``.
 """
@@ -235,7 +239,9 @@ def bench_flight(py: Path, flight: Path, templates: str) -> dict:
             "opencv_peers": peers["opencv"]}
 
 
-def bench_real(py: Path, video: Path, gt: Path) -> dict:
+def bench_real(py: Path, video: Path, gt: Path, seeds: int = 1) -> dict:
+    """One real sequence: ours (hint seed 0, timed before and after the peers so that the
+    two sides share the machine's load), the peers, and ours on further hint seeds."""
     import numpy as np
 
     from coopnav.pipeline.realseq import read_ground_truth, run_sequence, truth_centres
@@ -246,9 +252,18 @@ def bench_real(py: Path, video: Path, gt: Path) -> dict:
     tc = truth_centres(boxes[:n])
     fov = np.all(np.isfinite(boxes[:n]), axis=1)
     res = results[1:]
-    ours = _score([r.declared for r in res], [r.u for r in res], [r.v for r in res], fov[1:],
-                  tc[1:, 0], tc[1:, 1], metrics["ms_per_frame"])
     peers = _run_peers(py, {"video": str(video), "start": 0, "box": list(boxes[0])}, video.stem)
+    _, again = run_sequence(video, gt)
+    ms = 0.5 * (metrics["ms_per_frame"] + again["ms_per_frame"])
+    ours = _score([r.declared for r in res], [r.u for r in res], [r.v for r in res], fov[1:],
+                  tc[1:, 0], tc[1:, 1], ms)
+    ours["ms_per_frame_runs"] = [metrics["ms_per_frame"], again["ms_per_frame"]]
+    ours["params"] = metrics.get("params", {})
+    per_seed = [{"seed": 0, "CD": metrics["CD"], "FA_WD": metrics["FA_WD"]}]
+    for sd in range(1, max(1, int(seeds))):
+        _, m = run_sequence(video, gt, seed=sd)
+        per_seed.append({"seed": sd, "CD": m["CD"], "FA_WD": m["FA_WD"]})
+    ours["seeds"] = per_seed
     return {"sequence": str(video), "kind": "real", "ours": ours,
             **_peer_scores(peers, fov[1:], tc[1:, 0], tc[1:, 1]),
             "opencv_peers": peers["opencv"]}
@@ -279,6 +294,12 @@ def _print(rows: list[dict]) -> None:
         speed = r["CSRT"]["ms_per_frame"] / r["ours"]["ms_per_frame"]
         print(f"{'':<26} -> ours - best peer CD: {r['ours']['CD'] - best:+.1f} points; "
               f"{speed:.1f}x CSRT's speed")
+        seeds = r["ours"].get("seeds", [])
+        if len(seeds) > 1:
+            cd = [x["CD"] for x in seeds]
+            fw = [x["FA_WD"] for x in seeds]
+            print(f"{'':<26} -> ours over hint seeds 0-{len(seeds) - 1}: CD {min(cd):.1f}-"
+                  f"{max(cd):.1f} %, FA+WD {min(fw):.2f}-{max(fw):.2f} %")
 
 
 def main(argv: list[str]) -> int:
@@ -291,6 +312,8 @@ def main(argv: list[str]) -> int:
                     help="duration of the flights simulated here, s")
     ap.add_argument("--no-sim", action="store_true", help="skip the simulated flights")
     ap.add_argument("--no-real", action="store_true", help="skip the real sequences")
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="real sequences: also run ours on hint seeds 1..N-1 (CD range)")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     import cv2
@@ -308,7 +331,7 @@ def main(argv: list[str]) -> int:
             for video in sorted(REAL.glob("seq*.avi")):
                 gt = video.with_name(f"{video.stem}_gt.txt")
                 if gt.exists():
-                    rows.append(bench_real(py, video, gt))
+                    rows.append(bench_real(py, video, gt, args.seeds))
         else:
             notes.append(f"real sequences skipped: {REAL} is absent")
     _print(rows)

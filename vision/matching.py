@@ -48,7 +48,7 @@ covariance grows with mismatch, which is the honest direction.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -62,6 +62,7 @@ __all__ = [
     "match_template",
     "ncc_covariance",
     "residual_inflation",
+    "second_peak",
     "subpixel_peak",
     "template_center",
 ]
@@ -100,6 +101,10 @@ class MatchResult:
         be cut by the frame, so the caller should not trust it.
     n_positions : int
         Number of template positions evaluated in the search region.
+    score2 : float
+        Highest score of the search region outside a disk of ``unique_radius_px`` around the
+        maximum (the strongest *other* peak: a look-alike or a ridge such as a horizon the
+        template slides along); NaN when not asked for or when no position lies outside.
     reason : str or None
         Why there is no maximum: ``'template_too_large'``, ``'flat_template'``,
         ``'region_outside_image'`` (the region does not intersect the image),
@@ -117,6 +122,7 @@ class MatchResult:
     at_image_border: bool
     n_positions: int
     reason: str | None = None
+    score2: float = float("nan")
 
 
 def _fail(reason: str, n: int = 0) -> MatchResult:
@@ -276,6 +282,135 @@ def ncc_covariance(
 _LAGS = tuple((dy, dx) for dy in range(0, 3) for dx in range(-2, 3) if (dy, dx) > (0, 0))
 
 
+_LAG_PAD = 2  # the largest |lag| of _LAGS in either axis
+
+
+def _lag_sum(r: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+    """``Σ_d C_r(d) (A(d) + A(d)ᵀ)`` over :data:`_LAGS` (see :func:`residual_inflation`).
+
+    ``C_r(d) = Σ r(x) r(x+d) / N`` and ``A(d) = Σ ∇T(x) ∇T(x+d)ᵀ``, each over the positions
+    where ``x`` and ``x+d`` are both inside the (h, w) arrays. Computed for all lags at once
+    on zero-padded copies (a product with a padded zero is the missing overlap term), in a
+    few array operations instead of a Python loop of ~60 small ones: the same sums up to
+    floating-point summation order.
+
+    Parameters
+    ----------
+    r, gx, gy : ndarray, shape (h, w), float64
+        Residual and template gradients.
+
+    Returns
+    -------
+    ndarray, shape (2, 2)
+    """
+    return np.tensordot(_lag_autocorr(r), _lag_grad(gx, gy), axes=1)
+
+
+_LAG_INDEX: dict = {}
+
+
+def _lag_shifted(X: np.ndarray) -> np.ndarray:
+    """``X(x + d)`` for every lag d of :data:`_LAGS` (zero outside), shape (L, h·w)."""
+    h, w = X.shape
+    p = _LAG_PAD
+    idx = _LAG_INDEX.get((h, w))
+    if idx is None:
+        # Flat indices of x + d in the zero-padded array, one row per lag (per shape, once).
+        yy, xx = np.mgrid[0:h, 0:w]
+        idx = np.stack([((yy + dy + p) * (w + 2 * p) + xx + dx + p).ravel()
+                        for dy, dx in _LAGS])
+        _LAG_INDEX[(h, w)] = idx
+    Z = np.zeros((h + 2 * p, w + 2 * p))
+    Z[p:-p, p:-p] = X
+    return Z.ravel()[idx]
+
+
+def _lag_autocorr(r: np.ndarray) -> np.ndarray:
+    """``C_r(d) = Σ r(x) r(x+d) / N`` for the lags of :data:`_LAGS`, shape (L,)."""
+    return _lag_shifted(r) @ r.ravel() / r.size
+
+
+def _lag_grad(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+    """``A(d) + A(d)ᵀ`` with ``A(d) = Σ ∇T(x) ∇T(x+d)ᵀ`` for the lags, shape (L, 2, 2): it
+    depends on the template only (cached with it, :func:`_template_terms`)."""
+    g = np.stack([gx.ravel(), gy.ravel()], axis=1)  # (n, 2)
+    # M[l, b, a] = Σ g_b(x+d) g_a(x) = A(d)[a, b]
+    M = np.stack([_lag_shifted(gx) @ g, _lag_shifted(gy) @ g], axis=1)
+    return M + M.transpose(0, 2, 1)
+
+
+_HAT_CACHE: dict = {}
+_FLAT_CACHE: dict = {}
+
+
+def _flat_template(tpl: np.ndarray) -> bool:
+    """``std(tpl) < 1e-6``, cached by content (a template is matched over many frames)."""
+    key = (tpl.shape, tpl.dtype.str, tpl.tobytes())
+    hit = _FLAT_CACHE.get(key)
+    if hit is None:
+        hit = float(tpl.std()) < 1e-6
+        if len(_FLAT_CACHE) >= _TERMS_CACHE_SIZE:
+            _FLAT_CACHE.pop(next(iter(_FLAT_CACHE)))  # oldest first (insertion order)
+        _FLAT_CACHE[key] = hit
+    return hit
+
+
+def _hat_template(tpl: np.ndarray, ksize_wh, polarity: str, shape: str):
+    """``(hat_response(tpl, ...), is_flat)``, cached by content (the same template is
+    matched frame after frame until it is renewed)."""
+    key = (tpl.shape, tpl.dtype.str, tpl.tobytes(), int(ksize_wh[0]), int(ksize_wh[1]),
+           polarity, shape)
+    hit = _HAT_CACHE.get(key)
+    if hit is None:
+        h = hat_response(tpl, ksize_wh, polarity, shape)
+        h.setflags(write=False)
+        hit = (h, float(h.std()) < 1e-6)
+        if len(_HAT_CACHE) >= _TERMS_CACHE_SIZE:
+            _HAT_CACHE.pop(next(iter(_HAT_CACHE)))  # oldest first (insertion order)
+        _HAT_CACHE[key] = hit
+    return hit
+
+
+_TERMS_CACHE: dict = {}
+_TERMS_CACHE_SIZE = 16
+
+
+def _template_terms(template: np.ndarray):
+    """The template-only terms of :func:`residual_inflation`, cached by content.
+
+    A track matches the same template frame after frame until it is renewed, so its
+    zero-mean copy, gradients, fit basis ``B = [T, ∂T/∂x, ∂T/∂y]`` with its pseudo-inverse
+    ``G = Σ ∇T∇Tᵀ`` with its inverse and the lagged gradient products ``A(d) + A(d)ᵀ`` of
+    :func:`_lag_sum` are computed once per template instead of once per match.
+
+    Returns
+    -------
+    (T, gx, gy, B, B_pinv, G, G⁻¹, A(d) + A(d)ᵀ) or None
+        None for a flat template; G⁻¹ is NaN when G is singular (det ≤ 0).
+    """
+    key = (template.shape, template.dtype.str, template.tobytes())
+    hit = _TERMS_CACHE.get(key)
+    if hit is not None:
+        return hit[0]
+    T = template.astype(np.float64)
+    T = T - T.mean()
+    if float((T * T).sum()) <= 0:
+        out = None
+    else:
+        gy, gx = np.gradient(T)
+        B = np.stack([T.ravel(), gx.ravel(), gy.ravel()], axis=1)
+        G = np.array([[(gx * gx).sum(), (gx * gy).sum()], [(gx * gy).sum(), (gy * gy).sum()]])
+        det_ok = np.linalg.det(G) > 0
+        Gi = np.linalg.inv(G) if det_ok else np.full((2, 2), np.nan)
+        out = (T, gx, gy, B, np.linalg.pinv(B), G, Gi, _lag_grad(gx, gy))
+        for x in out:
+            x.setflags(write=False)
+    if len(_TERMS_CACHE) >= _TERMS_CACHE_SIZE:
+        _TERMS_CACHE.pop(next(iter(_TERMS_CACHE)))  # oldest first (insertion order)
+    _TERMS_CACHE[key] = (out,)
+    return out
+
+
 def residual_inflation(patch: np.ndarray, template: np.ndarray) -> float:
     """Variance inflation for a spatially correlated match residual (≥ 1).
 
@@ -301,35 +436,22 @@ def residual_inflation(patch: np.ndarray, template: np.ndarray) -> float:
     if patch.shape != template.shape or min(patch.shape) < 5:
         return 1.0
     P = patch.astype(np.float64)
-    T = template.astype(np.float64)
     P = P - P.mean()
-    T = T - T.mean()
-    if float((T * T).sum()) <= 0:
+    terms = _template_terms(template)
+    if terms is None:
         return 1.0
-    gy, gx = np.gradient(T)
+    T, gx, gy, B, B_pinv, G, Gi, AA = terms
     # Residual after the template *and* a small shift of it (its gradients) are fitted: the
     # sub-pixel offset of the integer peak is signal, not residual.
-    B = np.stack([T.ravel(), gx.ravel(), gy.ravel()], axis=1)
-    coef, *_ = np.linalg.lstsq(B, P.ravel(), rcond=None)
+    coef = B_pinv @ P.ravel()  # the least-squares fit (B's pseudo-inverse, cached)
     r = (P.ravel() - B @ coef).reshape(P.shape)
-    G = np.array([[(gx * gx).sum(), (gx * gy).sum()], [(gx * gy).sum(), (gy * gy).sum()]])
     c0 = float((r * r).mean())
     # No residual to speak of (round-off only): nothing to inflate.
-    if c0 <= 1e-10 * float((T * T).mean()) or np.linalg.det(G) <= 0:
+    if c0 <= 1e-10 * float((T * T).mean()) or not np.isfinite(Gi[0, 0]):
         return 1.0
-    S = c0 * G
-    h, w = T.shape
-    for dy, dx in _LAGS:
-        ys, yd = slice(0, h - dy), slice(dy, h)
-        xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
-        c = float((r[ys, xs] * r[yd, xd]).sum()) / r.size
-        ax, ay = gx[ys, xs], gy[ys, xs]
-        bx, by = gx[yd, xd], gy[yd, xd]
-        A = np.array([[(ax * bx).sum(), (ax * by).sum()], [(ay * bx).sum(), (ay * by).sum()]])
-        S += c * (A + A.T)  # lag d and -d together
-    Gi = np.linalg.inv(G)
-    ratio = float(np.trace(Gi @ S @ Gi) / (c0 * np.trace(Gi)))
-    return float(np.clip(ratio, 1.0, 25.0))
+    S = c0 * G + (_lag_autocorr(r) @ AA.reshape(-1, 4)).reshape(2, 2)  # = _lag_sum(r, gx, gy)
+    ratio = float(np.trace(Gi @ S @ Gi) / (c0 * (Gi[0, 0] + Gi[1, 1])))
+    return min(max(ratio, 1.0), 25.0)
 
 
 @dataclass(frozen=True)
@@ -352,16 +474,25 @@ class _ScoreMap:
     tpl: np.ndarray  # the template (float32)
 
 
-def hat_response(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str) -> np.ndarray:
+def hat_response(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str,
+                 shape: str = "rect") -> np.ndarray:
     """Local-contrast image for background-invariant matching (``prefilter='hat'``).
 
     ``'dark'``: bottom-hat ``closing − I`` (a dark target becomes a positive blob on ~0),
     ``'bright'``: top-hat ``I − opening``. Rectangular all-ones element of ``ksize_wh`` px,
     replicated border. (No "either sign" variant: with an element as large as a small
     template, bottom-hat + top-hat = closing − opening is nearly constant over it; a target of
-    unclear polarity is matched in grey levels instead.)
+    unclear polarity is matched in grey levels instead.) ``shape='lines'``: the background is
+    the union of openings by a horizontal and a vertical line of those lengths
+    (:func:`vision.morphology.line_hat_filter`: thin elongated clutter is removed too).
     """
     p = patch if patch.dtype == np.float32 else patch.astype(np.float32)
+    if shape == "lines":
+        from vision.morphology import line_hat_filter
+
+        return line_hat_filter(p, ksize_wh, polarity)
+    if shape != "rect":
+        raise ValueError(f"shape: {shape!r} must be 'rect' or 'lines'")
     se = cv2.getStructuringElement(cv2.MORPH_RECT, (int(ksize_wh[0]), int(ksize_wh[1])))
     if polarity == "dark":
         return cv2.morphologyEx(p, cv2.MORPH_BLACKHAT, se, borderType=cv2.BORDER_REPLICATE)
@@ -430,7 +561,7 @@ def _score_map(image, template, center_bounds, valid_mask, exclude, hat=None, ra
     if th > H or tw > W or th < 1 or tw < 1:
         return "template_too_large"
     tpl = template if template.dtype == np.float32 else template.astype(np.float32)
-    if float(tpl.std()) < 1e-6:
+    if _flat_template(tpl):
         return "flat_template"
     cu, cv_ = template_center(template.shape)
 
@@ -460,14 +591,15 @@ def _score_map(image, template, center_bounds, valid_mask, exclude, hat=None, ra
     if hat is not None:
         # Match local contrast instead of intensity: filter a crop padded by one structuring
         # element (so the filter is exact up to the crop's edge), template on its own.
-        (kw, kh), pol = hat
+        (kw, kh), pol, *shape = hat  # an optional third entry: the element's shape
+        shape = shape[0] if shape else "rect"
         f_x0, f_y0 = max(xa - kw, 0), max(ya - kh, 0)
         f_x1, f_y1 = min(xb + tw + kw, W), min(yb + th + kh, H)
-        F = hat_response(image[f_y0:f_y1, f_x0:f_x1], (kw, kh), pol)
+        F = hat_response(image[f_y0:f_y1, f_x0:f_x1], (kw, kh), pol, shape)
         raw_crop, raw_tpl = crop, tpl
         crop = F[ya - f_y0 : ya - f_y0 + crop.shape[0], xa - f_x0 : xa - f_x0 + crop.shape[1]]
-        tpl = hat_response(tpl, (kw, kh), pol)
-        if float(tpl.std()) < 1e-6:
+        tpl, flat = _hat_template(tpl, (kw, kh), pol, shape)
+        if flat:
             return "flat_template"
     R = cv2.matchTemplate(crop, tpl, cv2.TM_CCOEFF_NORMED)
     # Flat image patches make the NCC 0/0; OpenCV may return large or non-finite values there.
@@ -533,6 +665,7 @@ def match_template(
     hat: tuple[tuple[int, int], str] | None = None,
     raw_min: float | None = None,
     cov_min_score: float = -np.inf,
+    unique_radius_px: float | None = None,
 ) -> MatchResult:
     """Maximum of the zero-mean NCC (``cv2.TM_CCOEFF_NORMED``) over a search region.
 
@@ -553,14 +686,18 @@ def match_template(
     exclude : sequence of (u, v, radius)
         Template-centre positions within ``radius`` px of ``(u, v)`` are not searched (pixels
         already claimed by another target in this frame).
-    hat : ((kw, kh), polarity), optional
+    hat : ((kw, kh), polarity[, shape]), optional
         Match the local-contrast images (:func:`hat_response`) of image and template instead
         of their intensities (module docstring); None: intensities (the paper's eqs. 3, 5).
+        ``shape`` ``'rect'`` (default) or ``'lines'`` (:func:`hat_response`).
     raw_min : float, optional
         With ``hat``: positions whose *intensity* NCC is below this are not candidates.
     cov_min_score : float
         The covariance is computed only when γmax exceeds this (the caller's threshold);
         otherwise ``cov_uv`` is NaN. Default: always.
+    unique_radius_px : float, optional
+        Also report ``score2``, the best score farther than this from the maximum, px
+        (:func:`second_peak`), when γmax exceeds ``cov_min_score``. None: not computed.
 
     Returns
     -------
@@ -576,8 +713,47 @@ def match_template(
         return _fail("masked" if (valid_mask is not None or exclude) else "no_finite_score",
                      int(core.size))
     iy, ix = divmod(int(np.nanargmax(core)), core.shape[1])
-    return _peak_at(sm, iy + sm.r0, ix + sm.c0, subpixel, cov_scale, cov_floor_px,
-                    cov_min_score)
+    res = _peak_at(sm, iy + sm.r0, ix + sm.c0, subpixel, cov_scale, cov_floor_px,
+                   cov_min_score)
+    if unique_radius_px is not None and float(core[iy, ix]) > cov_min_score:
+        # Only a peak the caller may accept needs its rival (as for the covariance).
+        res = replace(res, score2=second_peak(core, (iy, ix), unique_radius_px))
+    return res
+
+
+def second_peak(scores: np.ndarray, peak_rc: tuple[int, int], radius_px: float) -> float:
+    """Highest finite score farther than ``radius_px`` from ``peak_rc`` (NaN if none).
+
+    Parameters
+    ----------
+    scores : ndarray, shape (nr, nc)
+        Score map (NaN = not searched), one entry per pixel position.
+    peak_rc : (row, col)
+        Position of the maximum in ``scores``.
+    radius_px : float
+        Radius of the main lobe excluded around the maximum, px (≥ 0).
+
+    Returns
+    -------
+    float
+        The strongest other peak: a second object that the template fits about as well, or,
+        for a template dominated by an edge (the horizon, a cloud border), the ridge it slides
+        along. The main lobe of a compact target is about as wide as the target, so
+        ``radius_px`` of one target size leaves only other objects.
+    """
+    if not np.isfinite(radius_px) or radius_px < 0:
+        raise ValueError(f"radius_px: {radius_px} must be finite and >= 0")
+    r0, c0 = int(peak_rc[0]), int(peak_rc[1])
+    # Blank the main lobe in a copy (only its bounding block is touched), then one max.
+    work = np.where(np.isfinite(scores), scores, -np.inf)
+    k = int(np.floor(radius_px))
+    ra, rb = max(r0 - k, 0), min(r0 + k + 1, scores.shape[0])
+    ca, cb = max(c0 - k, 0), min(c0 + k + 1, scores.shape[1])
+    yy, xx = np.ogrid[ra:rb, ca:cb]
+    lobe = (yy - r0) ** 2 + (xx - c0) ** 2 <= radius_px * radius_px
+    work[ra:rb, ca:cb][lobe] = -np.inf
+    best = float(work.max()) if work.size else -np.inf
+    return best if np.isfinite(best) else float("nan")
 
 
 def match_candidates(

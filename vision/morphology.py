@@ -47,7 +47,9 @@ __all__ = [
     "MF_COV_SCALE",
     "POLARITIES",
     "BlobResult",
+    "HAT_SHAPES",
     "hat_filter",
+    "line_hat_filter",
     "morphological_detect",
     "noise_sigma",
     "structuring_element_size",
@@ -55,6 +57,8 @@ __all__ = [
 ]
 
 POLARITIES = ("auto", "dark", "bright", "both")
+#: Structuring elements of the hat filters: one rectangle (the paper) or lines (line_hat_filter).
+HAT_SHAPES = ("rect", "lines")
 
 #: Calibrated scale k of the centroid covariance (module docstring; test_morphology.py).
 MF_COV_SCALE = 1.2
@@ -131,7 +135,8 @@ def structuring_element_size(
     return out[0], out[1]
 
 
-def hat_filter(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str) -> np.ndarray:
+def hat_filter(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str,
+               shape: str = "rect") -> np.ndarray:
     """Bottom-hat (``'dark'``) or top-hat (``'bright'``) of a grey patch.
 
     Parameters
@@ -140,11 +145,18 @@ def hat_filter(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str) -> n
     ksize_wh : (kw, kh)
         Structuring element size, px.
     polarity : {'dark', 'bright'}
+    shape : {'rect', 'lines'}
+        ``'rect'``: one ``kw × kh`` rectangle (the paper); ``'lines'``:
+        :func:`line_hat_filter`.
 
     Returns
     -------
     ndarray, same shape and dtype, non-negative: the target's contrast where it is.
     """
+    if shape == "lines":
+        return line_hat_filter(patch, ksize_wh, polarity)
+    if shape != "rect":
+        raise ValueError(f"shape: {shape!r} not in {HAT_SHAPES}")
     se = cv2.getStructuringElement(cv2.MORPH_RECT, (int(ksize_wh[0]), int(ksize_wh[1])))
     if polarity == "dark":
         op = cv2.MORPH_BLACKHAT
@@ -154,6 +166,47 @@ def hat_filter(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str) -> n
         raise ValueError(f"polarity: {polarity!r} must be 'dark' or 'bright'")
     # BORDER_REPLICATE: a target near the crop edge is not filled by a synthetic border.
     return cv2.morphologyEx(patch, op, se, borderType=cv2.BORDER_REPLICATE)
+
+
+def line_hat_filter(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str) -> np.ndarray:
+    """Hat filter whose background is the union of openings by a horizontal and a vertical line.
+
+    ``'bright'``: ``I − max(open_h(I), open_v(I))`` with lines of ``kw × 1`` and ``1 × kh`` px;
+    ``'dark'``: the same on ``−I`` (``min(close_h, close_v) − I``). A structure counts as
+    background when it holds a line longer than the target in *either* direction, so besides
+    flat sky (the rectangle's background) it removes thin elongated clutter narrower than the
+    element: a pole, a mast, a tower strut, a wire, the rim of a tree line or a cloud edge.
+    With one ``kw × kh`` rectangle such a structure does not hold the rectangle and stays in
+    the top-hat at full contrast, next to or under the target (measured on a thermal-IR
+    sequence where the target crosses a bright pole: the rectangle's top-hat keeps the pole
+    and the target's template scores 0.1–0.5 there, the lines' shows the target alone). A
+    compact target of at most ``kw × kh`` holds neither line and keeps its contrast; a target
+    *on* such a structure keeps its contrast over the structure.
+
+    Parameters
+    ----------
+    patch : ndarray, shape (h, w), float32 or uint8
+    ksize_wh : (kw, kh)
+        Line lengths, px (the rectangle's sides: ``se_scale`` × the expected target size).
+    polarity : {'dark', 'bright'}
+
+    Returns
+    -------
+    ndarray, shape (h, w), same dtype, non-negative.
+    """
+    kw, kh = int(ksize_wh[0]), int(ksize_wh[1])
+    h_line = np.ones((1, max(kw, 1)), np.uint8)
+    v_line = np.ones((max(kh, 1), 1), np.uint8)
+    b = cv2.BORDER_REPLICATE
+    if polarity == "bright":
+        bg = np.maximum(cv2.morphologyEx(patch, cv2.MORPH_OPEN, h_line, borderType=b),
+                        cv2.morphologyEx(patch, cv2.MORPH_OPEN, v_line, borderType=b))
+        return cv2.subtract(patch, bg)
+    if polarity == "dark":
+        bg = np.minimum(cv2.morphologyEx(patch, cv2.MORPH_CLOSE, h_line, borderType=b),
+                        cv2.morphologyEx(patch, cv2.MORPH_CLOSE, v_line, borderType=b))
+        return cv2.subtract(bg, patch)
+    raise ValueError(f"polarity: {polarity!r} must be 'dark' or 'bright'")
 
 
 def noise_sigma(patch: np.ndarray) -> float:
@@ -254,6 +307,9 @@ def morphological_detect(
     cov_floor_px: float = 0.07,
     exclude: tuple[tuple[float, float, float], ...] = (),
     min_snr: float = 0.0,
+    hat_shape: str = "rect",
+    prefer_uv: tuple[float, float] | None = None,
+    prefer_px: float = 0.0,
 ) -> BlobResult:
     """Search one target by morphological filtering inside a window.
 
@@ -291,6 +347,16 @@ def morphological_detect(
         A candidate's strongest response must exceed ``μ + min_snr·σ`` (beyond eq. 6, which
         only thresholds single pixels at ``n_BH σ``): a blob that barely clears the per-pixel
         threshold is clutter or noise more often than a target (module docstring). 0: off.
+    prefer_uv : (u, v), optional
+        With several candidates, the one whose centroid lies within ``prefer_px`` of this
+        point is accepted when it is the only such one (beyond the paper: an independent cue,
+        e.g. the TM-inside peak that missed its threshold, resolves the ambiguity); None or
+        ``prefer_px`` 0: several candidates are ``'mf_ambiguous'`` (paper).
+    prefer_px : float
+        Agreement radius for ``prefer_uv``, px.
+    hat_shape : {'rect', 'lines'}
+        Structuring element of step 1 (:func:`hat_filter`); ``'lines'`` also removes thin
+        elongated clutter (:func:`line_hat_filter`).
 
     Returns
     -------
@@ -338,7 +404,7 @@ def morphological_detect(
 
     best = None
     for p in tried:
-        F = hat_filter(crop, (kw, kh), p)[ov : ov + ah, ou : ou + aw]
+        F = hat_filter(crop, (kw, kh), p, hat_shape)[ov : ov + ah, ou : ou + aw]
         vals = F[valid] if valid is not None else F.ravel()
         mu, sigma = _stats(vals, stats, sigma_floor)
         thr = mu + n_bh * sigma
@@ -393,6 +459,13 @@ def morphological_detect(
         cands.append((lab, cu_l, cv_l))
     if not cands:
         return _fail("mf_none", pol_used, 0, thr)
+    if len(cands) > 1 and prefer_uv is not None and prefer_px > 0:
+        # Several blobs, but an independent cue (the TM-inside peak, below its threshold)
+        # points at one of them: keep the candidates that agree with it.
+        near = [c for c in cands
+                if (c[1] - prefer_uv[0]) ** 2 + (c[2] - prefer_uv[1]) ** 2 <= prefer_px**2]
+        if len(near) == 1:
+            cands = near
     if len(cands) > 1:
         return _fail("mf_ambiguous", pol_used, len(cands), thr)
     lab, cu_l, cv_l = cands[0]
@@ -408,6 +481,7 @@ def morphological_detect(
     bw2 = 0.6 * ew + 1.0
     bh2 = 0.6 * eh + 1.0
     cx, cy = cu_l - a_u0, cv_l - a_v0
+    refined = None
     for _ in range(2):
         x0b, x1b = max(int(np.floor(cx - bw2)), 0), min(int(np.ceil(cx + bw2)), aw - 1)
         y0b, y1b = max(int(np.floor(cy - bh2)), 0), min(int(np.ceil(cy + bh2)), ah - 1)
@@ -419,6 +493,12 @@ def morphological_detect(
         ys = np.arange(y0b, y1b + 1, dtype=float)
         cx = float((wb.sum(axis=0) @ xs) / Wt)
         cy = float((wb.sum(axis=1) @ ys) / Wt)
+        refined = (xs, ys, Wt)
+    if refined is None:
+        # No response in the box around the candidate's centroid (a ring-like blob, its
+        # centre empty): not a compact target, and no centroid to refine.
+        return _fail("mf_none", pol_used, 0, thr)
+    xs, ys, Wt = refined  # the last box with weights (a later empty one is not used)
     cu_l, cv_l = cx + a_u0, cy + a_v0
     # Covariance of the weighted centroid under white noise on the weights.
     gx, gy = np.meshgrid(xs - cx, ys - cy)

@@ -16,11 +16,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from vision.matching import SUBPIXEL_METHODS, TM_COV_SCALE
-from vision.morphology import MF_COV_SCALE, POLARITIES
+from vision.morphology import HAT_SHAPES, MF_COV_SCALE, POLARITIES
 
 __all__ = ["RECENTER_METHODS", "BH_STATS", "TM_PREFILTERS", "TrackerParams"]
 
-RECENTER_METHODS = ("harris", "centroid", "none")
+RECENTER_METHODS = ("harris", "centroid", "anchor", "none")
 BH_STATS = ("robust", "plain")
 TM_PREFILTERS = ("hat", "none")
 
@@ -30,6 +30,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "recenter": RECENTER_METHODS,
     "bh_stats": BH_STATS,
     "tm_prefilter": TM_PREFILTERS,
+    "hat_shape": HAT_SHAPES,
 }
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
@@ -113,6 +114,16 @@ class TrackerParams:
         changed. 0.5: on the simulated flights no false stripe peak above 0.86 passed it,
         at the cost of ~1/6 of the true detections (0.3 let 0.5 % of the frames through
         with a false peak). −1 disables the gate.
+    hat_shape : {'rect', 'lines'}
+        Structuring element of the hat filters (the ``'hat'`` matching input and the
+        morphological filter). ``'rect'`` (default): one rectangle of ``se_scale`` × the
+        expected size, the paper's. ``'lines'``: the background is the union of openings
+        (closings for a dark target) by a horizontal and a vertical line of those lengths
+        (:func:`vision.morphology.line_hat_filter`), which also removes thin elongated
+        clutter — a pole, a tower strut, a tree line's rim — that the rectangle keeps at full
+        contrast next to or under the target. Set by ``coopnav track-sequence`` (ground-to-air
+        footage, where the target crosses such structures); the simulated flights keep the
+        rectangle.
 
     Target model, sub-pixel, covariance (beyond the paper)
     ------------------------------------------------------
@@ -132,10 +143,16 @@ class TrackerParams:
 
     Template update and scale (Section 4.3 and beyond)
     --------------------------------------------------
-    recenter : {'harris', 'centroid', 'none'}
+    recenter : {'harris', 'centroid', 'anchor', 'none'}
         How the updated template is re-centred: on the strongest Harris corner (paper; the
         corner window is the expected target size, so for a compact target its strongest
-        "corner" is the target itself), on the filtered-intensity centroid, or not at all.
+        "corner" is the target itself), on the filtered-intensity centroid, on the peak of
+        the track's first (database) template near the measurement (``'anchor'``, beyond the
+        paper: :func:`vision.tracker._anchor_recenter`), or not at all.
+    recenter_anchor_min : float
+        ``recenter='anchor'``: the least γmax of the track's first (database) template near
+        the measurement for the update to be cut at its peak (:func:`vision.tracker.
+        _anchor_recenter`); below it the update is cut at the measurement.
     recenter_at_detection : bool
         Also re-centre the template cut at a detection. Off: the database template is centred
         by construction, so the detected position has not drifted and the corner's own error
@@ -175,6 +192,37 @@ class TrackerParams:
         common offset, px. The eq. (1)–(2) error is mostly the tracker's attitude error, the
         same for every target, so after removing it the relative error is the DGPS error and
         the non-translational part of the attitude error (tens of px at most).
+    det_mf_confirm : bool
+        When no stripe peak passes τ_det with the grey-level gate, accept the best
+        local-contrast peak without the gate if it is the only one above τ_det in the stripe
+        and the morphological filter confirms exactly one blob on it
+        (:func:`vision.tracker._det_confirm`; beyond the paper). Aimed at the target in front
+        of terrain, where the sky-cut database templates fail the gate. Off by default: on
+        six simulated flights (ft1/ft2/ft3, seeds 500x and 610x) it raised CD on one (ft1
+        5001: 62.8 → 67.6 %) at the price of more wrong detections there (WD 2.5 → 5.5 %),
+        and elsewhere changed CD by −1.6…+0.2 points with FA+WD up to +0.8 points: terrain
+        that passes the local-contrast NCC also holds blobs that pass the MF.
+    det_mf_agree_px : float
+        Largest distance between the NCC peak and the MF blob for ``det_mf_confirm``, px.
+    mf_tm_agree_px, mf_tm_agree_min : float
+        When the MF finds several candidates while the TM-inside peak missed τ_tr,in with
+        γmax ≥ ``mf_tm_agree_min``, the candidate within ``mf_tm_agree_px`` of that peak is
+        accepted if it is the only one there (beyond the paper, which gives up on several
+        candidates): two independent cues, each too weak alone, agree on one position.
+        ``mf_tm_agree_px`` 0 (default) disables it: on the simulated flights 2 px gained
+        ≤ 1 point of CD (ft1 seed 5001: 62.8 → 63.8 %, seed 6101 unchanged) and the
+        accepted blobs raised the pixel error std (0.45 → 0.62 px in v).
+    assoc_hint_check : bool
+        Several targets: refuse a measurement that fits another target's eq. (1)-(2) hint
+        better than its own (:meth:`vision.tracker.Tracker._hint_conflict`, beyond the
+        paper); off reproduces the previous association (claimed pixels and joint detection
+        only), under which the two deputies of ``ft1-2dep`` swapped identities.
+    assoc_memory_s : float
+        Several targets: how long the last measured common offset (measured pixel − eq.
+        (1)-(2) prediction) is used to tell the targets apart when no other target has been
+        measured in the frame, s. The offset is mostly the slowly varying heading error of
+        the autopilot; on the simulated flights it changes by a median 10–35 px over 1–5 s,
+        against hundreds of pixels between two deputies.
     tr_relative_motion : bool
         Propagate the previous LOS with the relative velocity (the extension the paper
         proposes after eq. 4: "using the velocities of the two aircraft estimated by the
@@ -202,10 +250,44 @@ class TrackerParams:
         all). 3, the simulator database's templates per bin: on the simulated flights the
         best of a bin's templates finds the target in about half the frames against a third
         for its single best-contrast template, with no more false peaks above τ_det.
+    tm_unique : bool
+        Template matching inside the window (TM-inside, TM-outside) must have exactly one
+        peak above its threshold (beyond the paper, which takes γmax alone; the MF's rule
+        "exactly one candidate" applied to the NCC): when the best score elsewhere in the
+        window (:attr:`vision.matching.MatchResult.score2`, farther than one target size from
+        the maximum) also passes, the match is ``tm_ambiguous`` and the MF takes over. A
+        template updated by eq. (7) must pass the same test in its own frame, or the update
+        is refused (``UPD:not_distinct``). Measured on simulated flights (ft1 5001, ft2 5002,
+        ft3 6103): of the TM-inside matches above 0.86, the wrong ones (> τ_pix off) had a
+        second peak of median 0.97 (a template cut on the horizon sliding along it), the right
+        ones ≤ 0.84 in 99 % of the frames.
     det_memory : bool
         When a track is deleted, remember its last image template; the detector tries it
         besides the database template (the higher γmax wins, same threshold τ_det). After a
         short absence it fits the target much better than a template from another flight.
+    tr_anchor : bool
+        When the track's own template fails (TM-inside, then TM-outside), match the template
+        the track was detected with (the database template: centred, drift-free) in the same
+        search, same thresholds; on a success the track's template is renewed there (beyond
+        the paper). A template cut from the image carries the background it was cut on, and
+        once the target has crossed clutter it fits neither any more, while eq. (7) renews it
+        only while it still matches. Set by ``coopnav track-sequence`` (where the database
+        template is the first frame's box); off on the simulated flights, whose database
+        templates were cut on other flights.
+    mf_verify_min : float
+        A morphological candidate is accepted only if the track's template or its anchor
+        matches it (NCC within ±2 px of the centroid, the matching input of ``tm_prefilter``)
+        at least this well (beyond the paper, whose filter accepts any single blob of the
+        window: a lamp or a fitting on a mast then holds the track frame after frame).
+        −1 (default): off, also in ``coopnav track-sequence``: on the development thermal-IR
+        sequences 0.5 removed the lock-ons on a tower lamp (seq18 replayed from frame 300:
+        FA+WD 8.8 → 0 %) but cost more CD where the target overlaps clutter for a second or
+        more (seq40 from frame 520: 97.8 → 90.4 %), the refused frames coasting into a
+        track deletion.
+    mf_verify_snr : float
+        ``mf_verify_min`` tests only candidates whose peak is below this many σ_BH above the
+        background (beyond the paper): a strongly salient blob is taken without it. 0
+        (default): every candidate is tested.
 
     Metrics
     -------
@@ -233,6 +315,7 @@ class TrackerParams:
     mf_min_snr: float = 12.0
     tm_prefilter: str = "hat"
     tm_raw_min: float = 0.5
+    hat_shape: str = "rect"
     target_span_m: float = 0.8
     target_aspect: float = 0.67
     subpixel: str = "gaussian"
@@ -242,6 +325,7 @@ class TrackerParams:
     mf_cov_floor_px: float = 0.07
     recenter: str = "harris"
     recenter_at_detection: bool = False
+    recenter_anchor_min: float = 0.7
     recenter_max_px: float = 3.0
     recenter_deadband_px: float = 0.5
     recenter_keep_offset: bool = False
@@ -250,11 +334,21 @@ class TrackerParams:
     scale_tol: float = 0.1
     det_candidates: int = 5
     assoc_tol_px: float = 40.0
+    assoc_memory_s: float = 10.0
+    mf_tm_agree_px: float = 0.0
+    det_mf_confirm: bool = False
+    assoc_hint_check: bool = True
+    det_mf_agree_px: float = 2.0
+    mf_tm_agree_min: float = 0.7
     tr_relative_motion: bool = True
     W_out_scale: float = 3.0
     tm_out_outside_fov: bool = False
     det_templates: int = 3
     det_memory: bool = False
+    tr_anchor: bool = False
+    mf_verify_min: float = -1.0
+    mf_verify_snr: float = 0.0
+    tm_unique: bool = True
     tau_pix: float = 10.0
 
     def __post_init__(self) -> None:
@@ -275,7 +369,8 @@ class TrackerParams:
                 object.__setattr__(self, f.name, float(val))
             elif kind == "str" and val not in _CHOICES[f.name]:
                 raise ValueError(f"TrackerParams.{f.name}: {val!r} not in {_CHOICES[f.name]}")
-        for name in ("tau_det", "tau_tr_in", "tau_tr_out", "tau_upd", "tm_raw_min"):
+        for name in ("tau_det", "tau_tr_in", "tau_tr_out", "tau_upd", "tm_raw_min",
+                     "mf_tm_agree_min", "recenter_anchor_min", "mf_verify_min"):
             if not -1.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} not in [-1, 1]")
         positive = ("W_v_det", "W_u_tr", "W_v_tr", "N_d", "n_BH", "target_span_m",
@@ -286,7 +381,8 @@ class TrackerParams:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be > 0")
         non_negative = ("W_out_scale", "mf_min_snr", "mf_merge_px", "mf_min_blob_px",
                         "mf_min_blob_frac", "bh_sigma_floor", "tm_cov_floor_px",
-                        "mf_cov_floor_px", "recenter_max_px", "scale_tol", "recenter_deadband_px")
+                        "mf_cov_floor_px", "recenter_max_px", "scale_tol", "recenter_deadband_px",
+                        "assoc_memory_s", "mf_tm_agree_px", "det_mf_agree_px", "mf_verify_snr")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")

@@ -27,9 +27,21 @@ and a ``reason``; nothing in a frame's data raises. Reasons:
 ``masked``                 every candidate position overlaps the static mask
 ``below_threshold``        γmax not above the threshold
 ``mf_none``, ``mf_ambiguous``  no / several morphological candidates
+``mf_unverified``          the single candidate does not resemble the target
+                           (``mf_verify_min``, :func:`_mf_verify`)
+``tm_ambiguous``           a second NCC peak, beyond one target size from the best, also passes
+                           the threshold (``tm_unique``: the template fits a ridge or a
+                           look-alike as well as the target)
+``assoc_other_target``     several targets: the measurement fits another target's hint
+                           better than its own (:meth:`Tracker._hint_conflict`)
 ``det_ambiguous``          several targets detected together: this one's stripe peaks fit none
                            of the positions implied by the others, or equally well a second
                            assignment (one visible target, two hints) — see below
+
+With ``tr_anchor`` (beyond the paper; set by ``coopnav track-sequence``) a failed TM-inside
+is followed by ``TM_IN_ANCHOR`` and a failed TM-outside by ``TM_OUT_ANCHOR``: the same
+search with the template the track started with (:func:`_anchor_match`); a success reports
+method ``TM_IN`` / ``TM_OUT`` and renews the track's template there.
 
 Several targets (beyond the paper, which tracks one): tracks are served first, and a pixel
 claimed by one target is not searched by the others. Targets without a track are detected
@@ -243,6 +255,9 @@ class TrackState:
     with it, since the error of the cut carries over to all of them, and so accumulates over
     updates as drift does — until a re-centring replaces it by the corner's own uncertainty
     (``RECENTER_SIGMA_PX``); with re-centring on, it is capped at deadband² + that.
+    ``anchor`` is the template the track was detected (or started) with, at
+    ``anchor_range_m``: drift-free, tried with ``tr_anchor`` when the track's own template
+    fails.
     """
 
     mode: str = "detect"
@@ -262,6 +277,8 @@ class TrackState:
     memory: np.ndarray | None = None
     memory_range_m: float = _NAN
     corner_ref: tuple = (0.0, 0.0)
+    anchor: np.ndarray | None = None
+    anchor_range_m: float = _NAN
 
 
 @dataclass(frozen=True)
@@ -440,6 +457,8 @@ def _tm_filter(tpl: np.ndarray, exp_wh, params: TrackerParams):
         return None, None
     ks = structuring_element_size(exp_wh, params.se_scale)
     raw_min = params.tm_raw_min if params.tm_raw_min > -1.0 else None
+    if params.hat_shape != "rect":  # line elements (vision.morphology.line_hat_filter)
+        return (ks, pol, params.hat_shape), raw_min
     return (ks, pol), raw_min
 
 
@@ -450,30 +469,86 @@ def _match(frame: _Frame, tpl: np.ndarray, bounds, params: TrackerParams,
         raw_min = None
     # Peaks below every threshold are rejected whatever their covariance: skip computing it.
     floor = min(params.tau_det, params.tau_tr_in, params.tau_tr_out)
+    # The strongest peak beyond one target size from the maximum (MatchResult.score2): the
+    # main lobe of a compact target is about as wide as the target.
+    radius = None if exp_wh is None else max(float(exp_wh[0]), float(exp_wh[1]), 3.0)
     return match_template(frame.image, tpl, bounds, frame.valid_mask, params.subpixel,
                           params.tm_cov_scale, params.tm_cov_floor_px, exclude, hat, raw_min,
-                          floor)
+                          floor, radius)
 
 
 def _cut_template(frame: _Frame, uv, cov_uv, size_wh, expected_wh, params: TrackerParams,
                   recenter: bool = True, ref_offset=(0.0, 0.0)):
     """Cut a template at a measurement; returns (TemplateUpdate, reference covariance)."""
+    # 'anchor' re-centres before the cut (_anchor_recenter), so the cut itself is plain.
+    method = params.recenter if recenter and params.recenter != "anchor" else "none"
     upd = update_template(frame.image, (float(uv[0]), float(uv[1])), size_wh, expected_wh,
-                          params.recenter if recenter else "none", params.recenter_max_px,
+                          method, params.recenter_max_px,
                           frame.valid_mask, deadband_px=params.recenter_deadband_px,
                           ref_offset=ref_offset)
     cov = np.array(cov_uv, dtype=float)
-    if upd.ok and upd.shift_uv != (0.0, 0.0):
+    if method == "none":
+        pass
+    elif upd.ok and upd.shift_uv != (0.0, 0.0):
         # Re-centred: the reference is now the corner, whose error does not depend on the
         # history of the cuts.
         cov = RECENTER_SIGMA_PX**2 * np.eye(2)
-    elif recenter and params.recenter != "none":
+    else:
         # The re-centring check keeps the reference within the deadband of the corner, so
         # its uncertainty stops growing there.
         cap = params.recenter_deadband_px**2 + RECENTER_SIGMA_PX**2
         w, V = np.linalg.eigh(0.5 * (cov + cov.T))
         cov = (V * np.minimum(w, cap)) @ V.T
     return upd, _ro(cov)
+
+
+def _anchor_recenter(state: TrackState, frame: _Frame, uv, cov, range_m: float, exp_wh,
+                     params: TrackerParams, exclude):
+    """``recenter='anchor'``: where to cut an eq. (7) update so that it does not drift.
+
+    Beyond the paper's Harris re-centring: the track's first template (the database one it
+    was detected with, centred on the target's centroid by construction, at the current
+    range) is matched within ``±recenter_max_px`` of the measurement in the current frame;
+    its sub-pixel peak, when it scores at least ``recenter_anchor_min``, is where the new
+    template is cut, and its covariance becomes the reference uncertainty (the error of
+    earlier cuts no longer carries over). The Harris corner of a small octocopter is its body,
+    not its centroid, so re-centring on it moved the reference by 1–2 px at every update (v
+    error runs of ±1.6 px on the simulated flights). Returns ``(uv, cov, detail step)``; the
+    measurement itself when the anchor does not fit.
+    """
+    if state.anchor is None or not np.isfinite(state.anchor_range_m):
+        return uv, cov, "RECENTER:no_anchor"
+    a_tpl, _ = _scaled(state.anchor, state.anchor_range_m, range_m, params)
+    r = params.recenter_max_px
+    m = _match(frame, a_tpl, (uv[0] - r, uv[0] + r, uv[1] - r, uv[1] + r), params, exclude,
+               exp_wh, gate=False)
+    if not (m.ok and m.score >= params.recenter_anchor_min and not m.at_image_border):
+        return uv, cov, "RECENTER:anchor_rejected"
+    # (Below every threshold the matcher skips the covariance: keep the measurement's.)
+    a_cov = m.cov_uv if np.all(np.isfinite(m.cov_uv)) else cov
+    return m.uv, a_cov, f"RECENTER:anchor({m.score:.3f})"
+
+
+def _assoc_note(other: str) -> str:
+    """``detail`` step of a measurement refused for another target (:meth:`Tracker.step`)."""
+    if other.endswith("!"):
+        return f"ASSOC:no_offset({other[:-1]})"
+    return f"ASSOC:closer_to({other})"
+
+
+def _distinct_update(frame: _Frame, upd, bounds, params: TrackerParams, exclude, exp_wh):
+    """Keep a new template only if it is distinctive in the window it was cut from.
+
+    A template cut where the target sits on an edge (the horizon, a cloud border) is mostly
+    that edge: it then matches all along it, and the next TM-inside slides the track off the
+    target with γ ≈ 0.99. Matched back over the tracking window of its own frame, a good
+    template has one peak (itself, γ = 1); one whose strongest other peak (beyond one target
+    size) would pass τ_tr,in is refused and the current template kept (``UPD:not_distinct``).
+    """
+    m = _match(frame, upd.template, bounds, params, exclude, exp_wh, gate=False)
+    if m.ok and m.score2 > params.tau_tr_in:
+        return replace(upd, ok=False, template=None, reason="not_distinct")
+    return upd
 
 
 # ------------------------------------------------------------------------------ detection
@@ -558,7 +633,45 @@ def _det_match(frame: _Frame, job: _DetJob, params: TrackerParams, exclude=()):
         if m.ok and (not best[0].ok or m.score > best[0].score):
             tag = f":template{k + 2}" if k < n_db else ":memory"
             best = (m, replace(job, tpl=tpl, tpl_range_m=tpl_range), tag)
+    if params.det_mf_confirm and params.tm_prefilter == "hat" and not (
+            best[0].ok and best[0].score > params.tau_det):
+        confirmed = _det_confirm(frame, best[1], params, exclude, exp_wh)
+        if confirmed is not None:
+            return confirmed, best[1], best[2] + ":mf_confirmed"
     return best
+
+
+def _det_confirm(frame: _Frame, job: _DetJob, params: TrackerParams, exclude, exp_wh):
+    """``det_mf_confirm``: a stripe peak the grey-level gate refused, confirmed by the MF.
+
+    The gate (``tm_raw_min``) keeps dark skyline and terrain blobs out of the stripe, but it
+    also refuses the target itself in front of terrain, where the database template (cut
+    against sky) has a low grey-level NCC. Here the local-contrast peak of the stripe without
+    the gate is accepted when (i) it passes τ_det, (ii) it is the only position of the stripe
+    that does (``score2`` beyond one target size ≤ τ_det: a terrain band full of look-alikes
+    is left alone), and (iii) the morphological filter of Section 4.2.2, run in a window of
+    two target sizes around it, finds exactly one candidate, within ``det_mf_agree_px`` of
+    the peak. Returns the peak's MatchResult, or None.
+    """
+    m = _match(frame, job.tpl, job.bounds, params, exclude, exp_wh, gate=False)
+    if not (m.ok and m.score > params.tau_det and not m.at_image_border):
+        return None
+    if np.isfinite(m.score2) and m.score2 > params.tau_det:  # NaN: nothing else searched
+        return None
+    half_u = max(float(exp_wh[0]), 3.0)
+    half_v = max(float(exp_wh[1]), 3.0)
+    b = morphological_detect(
+        frame.image, (m.uv[0] - half_u, m.uv[0] + half_u, m.uv[1] - half_v, m.uv[1] + half_v),
+        exp_wh, n_bh=params.n_BH, polarity=params.polarity, template=job.tpl,
+        stats=params.bh_stats, se_scale=params.se_scale, merge_px=params.mf_merge_px,
+        min_blob_px=params.mf_min_blob_px, min_blob_frac=params.mf_min_blob_frac,
+        max_blob_frac=params.mf_max_blob_frac, sigma_floor=params.bh_sigma_floor,
+        valid_mask=frame.valid_mask, cov_scale=params.mf_cov_scale,
+        cov_floor_px=params.mf_cov_floor_px, exclude=exclude, min_snr=params.mf_min_snr,
+        hat_shape=params.hat_shape)
+    if not b.ok or np.hypot(b.uv[0] - m.uv[0], b.uv[1] - m.uv[1]) > params.det_mf_agree_px:
+        return None
+    return m
 
 
 def _detect_finish(state: TrackState, frame: _Frame, name: str, job: _DetJob, m: MatchResult,
@@ -600,7 +713,8 @@ def _detect_finish(state: TrackState, frame: _Frame, name: str, job: _DetJob, m:
                      t=frame.t, rho_n=_ro(job.rho), range_m=job.range_m, n_fail=0,
                      n_upd=state.n_upd + int(upd.ok), template_cov=ref_cov,
                      rho_n_rate=job.rate, memory=state.memory,
-                     memory_range_m=state.memory_range_m, corner_ref=corner_ref)
+                     memory_range_m=state.memory_range_m, corner_ref=corner_ref,
+                     anchor=job.tpl, anchor_range_m=job.tpl_range_m)
     return new, res
 
 
@@ -667,6 +781,92 @@ def _associate(jobs: dict[str, _DetJob], cands: dict[str, list[MatchResult]],
 
 
 # ------------------------------------------------------------------------------ tracking
+def _anchor_match(state: TrackState, frame: _Frame, bounds, range_m: float, exp_wh,
+                  params: TrackerParams, exclude, steps: list, tpl, tpl_range, tpl_cov,
+                  gamma: float, last_reason: str, method: str = "TM_IN"):
+    """``tr_anchor``: match the track's first template where its own template failed.
+
+    The template cut from the image follows the target's appearance but also carries the
+    background it was cut on; after the target has crossed clutter (a tree line, a mast) it
+    can fit neither the target nor the new background any more, and eq. (7) only renews it
+    while it still matches. The template the track started with (the database template at
+    the detection) is centred by construction and never drifts, so it is tried next, with
+    the same threshold (``tau_tr_in`` in the window, ``tau_tr_out`` in the TM-outside
+    search, where the grey-level gate applies as for any wide search). When it matches, the
+    track's template is renewed there (not re-centred: the anchor's peak is its centre).
+
+    Returns
+    -------
+    (result or None, tpl, tpl_range, tpl_cov, gamma, last_reason)
+        ``result`` as :func:`_track` builds it; the working template and its reference
+        covariance, replaced after a success; the best score seen; the failure reason.
+    """
+    tag = "TM_IN_ANCHOR" if method == "TM_IN" else "TM_OUT_ANCHOR"
+    tau = params.tau_tr_in if method == "TM_IN" else params.tau_tr_out
+    a_tpl, a_range = _scaled(state.anchor, state.anchor_range_m, range_m, params)
+    m = _match(frame, a_tpl, bounds, params, exclude, exp_wh, gate=(method != "TM_IN"))
+    if not m.ok:
+        r = _match_reason(m)
+        steps.append(f"{tag}:{r}")
+        return None, tpl, tpl_range, tpl_cov, gamma, r
+    best = m.score if not np.isfinite(gamma) else max(gamma, m.score)
+    if not m.score > tau:
+        steps.append(f"{tag}:below_threshold({m.score:.3f})")
+        return None, tpl, tpl_range, tpl_cov, best, "below_threshold"
+    if m.at_image_border:
+        steps.append(f"{tag}:target_at_border({m.score:.3f})")
+        return None, tpl, tpl_range, tpl_cov, best, "target_at_border"
+    if params.tm_unique and m.score2 > tau:
+        steps.append(f"{tag}:tm_ambiguous({m.score:.3f}/{m.score2:.3f})")
+        return None, tpl, tpl_range, tpl_cov, best, "tm_ambiguous"
+    steps.append(f"{tag}:ok({m.score:.3f})")
+    upd, ref_cov = _cut_template(frame, m.uv, m.cov_uv, (a_tpl.shape[1], a_tpl.shape[0]),
+                                 exp_wh, params, recenter=False)
+    steps.append("UPD:ok" if upd.ok else f"UPD:{upd.reason}")
+    if upd.ok:
+        src, src_range, tpl, tpl_range, tpl_cov = (upd.template, range_m, upd.template,
+                                                   range_m, ref_cov)
+    else:
+        src, src_range, tpl, tpl_range, tpl_cov = a_tpl, a_range, a_tpl, a_range, _ZERO22
+    # The anchor is centred by construction: no reference uncertainty to add.
+    result = (method, m.uv, m.cov_uv, m.score, _NAN, bool(upd.ok), src, src_range)
+    return result, tpl, tpl_range, tpl_cov, m.score, ""
+
+
+def _mf_verify(state: TrackState, frame: _Frame, b, tpl, range_m: float, exp_wh,
+               params: TrackerParams, exclude, steps: list):
+    """``mf_verify_min``: keep a morphological candidate only if it looks like the target.
+
+    The filter of Section 4.2.2 accepts any single compact blob of the window, and a blob
+    taken for the target moves the track onto it: a lamp on a mast, a fitting, a bright
+    knot of a tree line is then "found" again frame after frame (measured on a thermal-IR
+    sequence: a tower lamp held the track for 20 frames). The blob is compared with what the
+    target looks like — the track's template and its anchor (:func:`_anchor_match`), matched
+    within ±2 px of the centroid — and refused (``mf_unverified``) when neither reaches
+    ``mf_verify_min`` (a bar like the grey-level gate's ``tm_raw_min``, "resembles it at
+    all": the thresholds τ would demand what TM-inside has just failed to find).
+
+    Returns
+    -------
+    BlobResult
+        ``b`` itself, or a copy with ``ok=False``, reason ``'mf_unverified'``.
+    """
+    u, v = float(b.uv[0]), float(b.uv[1])
+    box = (u - 2.0, u + 2.0, v - 2.0, v + 2.0)
+    best = -1.0
+    cands = [tpl]
+    if state.anchor is not None:
+        cands.append(_scaled(state.anchor, state.anchor_range_m, range_m, params)[0])
+    for t in cands:
+        m = _match(frame, t, box, params, exclude, exp_wh, gate=False)
+        if m.ok and np.isfinite(m.score):
+            best = max(best, float(m.score))
+    if best >= params.mf_verify_min:
+        return b
+    steps.append(f"MF_VERIFY:below({best:.3f})")
+    return replace(b, ok=False, reason="mf_unverified")
+
+
 def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
            params: TrackerParams, exclude=()) -> tuple[TrackState, TrackResult]:
     steps: list[str] = []
@@ -745,14 +945,28 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
         elif m.at_image_border:
             steps.append(f"TM_IN:target_at_border({m.score:.3f})")
             structural = structural or "target_at_border"
+        elif params.tm_unique and m.score2 > params.tau_tr_in:
+            # A second position, beyond the main lobe, also passes: the template fits a ridge
+            # (the horizon, a cloud edge) or a look-alike as well as the target. The MF's own
+            # rule ("exactly one candidate") applied to the NCC.
+            steps.append(f"TM_IN:tm_ambiguous({m.score:.3f}/{m.score2:.3f})")
+            last_reason = "tm_ambiguous"
         else:
             steps.append(f"TM_IN:ok({m.score:.3f})")
             updated = False
             new_src, new_src_range = state.template_src, state.template_src_range_m
             cov = m.cov_uv + state.template_cov
             if should_update(m.score, params.tau_tr_in, params.tau_upd):
-                upd, ref_cov = _cut_template(frame, m.uv, cov, (tpl.shape[1], tpl.shape[0]),
-                                             exp_wh, params, ref_offset=state.corner_ref)
+                cut_uv, cut_cov = m.uv, cov
+                if params.recenter == "anchor":
+                    cut_uv, cut_cov, note = _anchor_recenter(state, frame, m.uv, cov, range_m,
+                                                             exp_wh, params, exclude)
+                    steps.append(note)
+                upd, ref_cov = _cut_template(frame, cut_uv, cut_cov,
+                                             (tpl.shape[1], tpl.shape[0]), exp_wh, params,
+                                             ref_offset=state.corner_ref)
+                if upd.ok and params.tm_unique:
+                    upd = _distinct_update(frame, upd, bounds, params, exclude, exp_wh)
                 steps.append("UPD:ok" if upd.ok else f"UPD:{upd.reason}")
                 if upd.ok:
                     updated = True
@@ -760,8 +974,21 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                     tpl, tpl_range = upd.template, range_m
                     tpl_cov = ref_cov
             result = ("TM_IN", m.uv, cov, m.score, _NAN, updated, new_src, new_src_range)
+        # ---- beyond the paper (tr_anchor): the track's first template in the same window
+        if (result is None and not structural and params.tr_anchor
+                and state.anchor is not None):
+            result, tpl, tpl_range, tpl_cov, gamma_in, last_reason = _anchor_match(
+                state, frame, bounds, range_m, exp_wh, params, exclude, steps, tpl, tpl_range,
+                tpl_cov, gamma_in, last_reason)
+            last_score = gamma_in if np.isfinite(gamma_in) else last_score
         # ---- morphological filtering in the same window
         if result is None:
+            # Beyond the paper (mf_tm_agree_px): a TM-inside peak that missed τ_tr,in but is
+            # not far below it picks one of several MF blobs, when exactly one lies on it.
+            prefer = None
+            if (m.ok and last_reason == "below_threshold" and not m.at_image_border
+                    and m.score >= params.mf_tm_agree_min):
+                prefer = m.uv
             b = morphological_detect(
                 frame.image, bounds, exp_wh, n_bh=params.n_BH, polarity=params.polarity,
                 template=tpl, stats=params.bh_stats, se_scale=params.se_scale,
@@ -769,7 +996,12 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                 min_blob_frac=params.mf_min_blob_frac, max_blob_frac=params.mf_max_blob_frac,
                 sigma_floor=params.bh_sigma_floor, valid_mask=frame.valid_mask,
                 cov_scale=params.mf_cov_scale, cov_floor_px=params.mf_cov_floor_px,
-                exclude=exclude, min_snr=params.mf_min_snr)
+                exclude=exclude, min_snr=params.mf_min_snr, hat_shape=params.hat_shape,
+                prefer_uv=prefer, prefer_px=params.mf_tm_agree_px)
+            # (mf_verify_snr: a blob salient enough is taken without the resemblance test.)
+            if b.ok and params.mf_verify_min > -1.0 and (params.mf_verify_snr <= 0
+                                                          or b.snr < params.mf_verify_snr):
+                b = _mf_verify(state, frame, b, tpl, range_m, exp_wh, params, exclude, steps)
             if b.ok:
                 steps.append(f"MF:ok({b.polarity},{b.snr:.1f})")
                 updated = False
@@ -827,10 +1059,21 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
             elif m.at_image_border:
                 steps.append(f"TM_OUT:target_at_border({m.score:.3f})")
                 last_reason = "target_at_border"
+            elif params.tm_unique and m.score2 > params.tau_tr_out:
+                steps.append(f"TM_OUT:tm_ambiguous({m.score:.3f}/{m.score2:.3f})")
+                last_reason = "tm_ambiguous"
             else:
                 steps.append(f"TM_OUT:ok({m.score:.3f})")
                 result = ("TM_OUT", m.uv, m.cov_uv + state.template_cov, m.score, _NAN, False,
                           state.template_src, state.template_src_range_m)
+    if result is None and not left_fov and params.tr_anchor and state.anchor is not None:
+        result, tpl, tpl_range, tpl_cov, a_score, a_reason = _anchor_match(
+            state, frame, out_bounds, range_m, exp_wh, params, exclude, steps, tpl, tpl_range,
+            tpl_cov, _NAN, last_reason, "TM_OUT")
+        if result is None and a_reason:
+            last_reason = a_reason
+        if np.isfinite(a_score):
+            last_score = a_score if not np.isfinite(last_score) else max(last_score, a_score)
 
     detail = ";".join(steps)
     if result is not None:
@@ -983,6 +1226,9 @@ class Tracker:
             valid_mask = vm
         self.valid_mask = valid_mask
         self._states: dict[str, TrackState] = {}
+        # Last common image offset measured − eq. (1)-(2) prediction (several targets).
+        self._offset: np.ndarray | None = None
+        self._offset_t = _NAN
 
     @property
     def states(self) -> Mapping[str, TrackState]:
@@ -1031,14 +1277,29 @@ class Tracker:
         states = {n: self._states.get(n, TrackState()) for n in targets}
         # A track deleted in this frame is detected again from the next one (Figure 3).
         det = [n for n in targets if states[n].mode != "track"]
+        # Eq. (1)-(2) predictions of every target: each measurement must fit its own target's
+        # hint better than any other's (_hint_conflict).
+        hints = self._hints(frame, targets) if len(targets) > 1 else {}
+        offsets: dict[str, np.ndarray] = {}
         # 1) Existing tracks first; a pixel claimed by one target is not searched by another.
         for name, target in targets.items():
             if name in det:
                 continue
-            states[name], res = _step(states[name], frame, name, target, p, tuple(claimed))
+            before = states[name]
+            states[name], res = _step(before, frame, name, target, p, tuple(claimed))
+            if res.declared:
+                other = self._hint_conflict(name, res, hints, offsets, frame.t)
+                if other:
+                    states[name], res = _fail(
+                        before, frame, name, p, "assoc_other_target",
+                        f"{res.detail};{_assoc_note(other)}@({res.u:.1f}/{res.v:.1f})", res.u_pr, res.v_pr,
+                        res.range_m, res.score, True)
             out[name] = res
             if res.declared:
-                claimed.append(_claim(res, p, camera))
+                if len(targets) > 1:  # a claim only keeps the other targets off this pixel
+                    claimed.append(_claim(res, p, camera))
+                if name in hints:
+                    offsets[name] = np.array([res.u, res.v]) - hints[name]
                 if det:  # anchors only serve detections in this frame
                     anchor = self._anchor(res, frame, target)
                     if anchor is not None:
@@ -1079,8 +1340,85 @@ class Tracker:
                 else:
                     states[name], out[name] = _detect_finish(states[name], frame, name, job,
                                                              best[name], p)
+        # Detections (single or joint) face the same identity check as the tracks, against
+        # the offset of the targets measured before them (this frame, else the memory).
+        for name in jobs:
+            res = out[name]
+            if not res.declared:
+                continue
+            # A joint detection that found every target in view settled the identities
+            # itself (_associate: all peaks fit one common offset); a lone peak has nothing
+            # to tell two hints apart but a known offset.
+            lone = ":assoc" not in res.detail or not all(
+                out[n].declared for n in hints if n in out)
+            other = self._hint_conflict(name, res, hints, offsets, frame.t, detection=lone)
+            if other:
+                states[name] = self._states.get(name, TrackState())
+                out[name] = _none(frame, name, "lost", "assoc_other_target",
+                                  f"{res.detail};{_assoc_note(other)}@({res.u:.1f}/{res.v:.1f})", res.u_pr,
+                                  res.v_pr, res.range_m, res.score)
+            elif name in hints:
+                offsets[name] = np.array([res.u, res.v]) - hints[name]
+        if offsets:
+            self._offset = np.median(np.array(list(offsets.values())), axis=0)
+            self._offset_t = frame.t
         self._states.update(states)
         return {name: out[name] for name in targets}
+
+    def _hints(self, frame: _Frame, targets: Mapping[str, TargetInput]) -> dict[str, np.ndarray]:
+        """Eq. (1)-(2) pixel ``(u_pr, v_pr)`` of every target whose hint is usable."""
+        out: dict[str, np.ndarray] = {}
+        if frame.image is None or not np.all(np.isfinite(frame.C_nb)):
+            return out
+        H = frame.image.shape[0]
+        for name, target in targets.items():
+            rho = _finite_rho(target.rho_n)
+            if rho is None:
+                continue
+            try:
+                h = predict_detection(rho, frame.C_nb, frame.C_bc, frame.camera)
+            except ValueError:
+                continue
+            v = float(h.v_pr)
+            # A target whose hinted row is far off the image cannot be confused with one in it.
+            if h.in_front and np.isfinite(h.u_pr) and -self.params.W_v_det <= v <= H + \
+                    self.params.W_v_det:
+                out[name] = np.array([float(h.u_pr), v])
+        return out
+
+    def _hint_conflict(self, name: str, res: TrackResult, hints: dict[str, np.ndarray],
+                       offsets: dict[str, np.ndarray], t: float,
+                       detection: bool = False) -> str:
+        """Name of another target this measurement fits better than its own, else ''.
+
+        The name ends in ``!`` when no offset is known and the measurement is a lone
+        detection (it may be either target).
+
+        Several targets (beyond the paper): the eq. (1)-(2) predictions ``h`` are wrong by
+        hundreds of pixels, but by nearly the same offset ``o`` for every target (the
+        tracker's attitude error), so target *j* is expected near ``h_j + o``. A measurement
+        of target *i* closer to ``h_j + o`` than to ``h_i + o`` belongs to *j* (the two
+        tracks would otherwise swap identities, or one target feed two tracks). ``o`` is the
+        median offset ``measured − h`` of the targets already measured in this frame, else
+        of the last frame with a measurement if not older than ``assoc_memory_s``. Without
+        any offset a track is trusted (its window follows its own past), but a detection is
+        not when another target is in view: its single peak fits either hint equally.
+        """
+        if not self.params.assoc_hint_check or name not in hints or len(hints) < 2:
+            return ""
+        others = [n for n in hints if n != name]
+        if offsets:
+            off = np.median(np.array(list(offsets.values())), axis=0)
+        elif (self._offset is not None and np.isfinite(self._offset_t)
+              and 0.0 <= t - self._offset_t <= self.params.assoc_memory_s):
+            off = self._offset
+        else:
+            return f"{others[0]}!" if detection else ""
+        uv = np.array([res.u, res.v])
+        d_own = float(np.hypot(*(uv - hints[name] - off)))
+        d, who = min((float(np.hypot(*(uv - hints[n] - off))), n) for n in others)
+        return who if d < d_own else ""
+
 
     def start(self, t: float, image, camera: PinholeCamera, C_bc, C_nb, name: str,
               target: TargetInput, uv, search_px: float = 3.0) -> TrackResult:

@@ -71,10 +71,10 @@ def cmd_track_sequence(args) -> int:
     from coopnav.pipeline.realseq import run_sequence
 
     params = _params(args)
-    user_nd = any(s.split("=", 1)[0].strip() == "N_d" for s in (args.set or []))
+    explicit = {s.split("=", 1)[0].strip() for s in (args.set or [])}
     _, metrics = run_sequence(args.source, args.gt, args.gt_format, params, seed=args.seed,
                               focal_px=args.focal_px, mask_top=args.mask_top, fps=args.fps,
-                              profile=args.hint_profile, set_rate=not user_nd,
+                              profile=args.hint_profile, set_rate="N_d" not in explicit, explicit=explicit,
                               threads=args.threads, out=args.out, max_frames=args.max_frames,
                               progress=not args.quiet and not args.json)
     if args.json:

@@ -52,16 +52,27 @@ Mask
     The top ``mask_top`` rows (default 90: the Anti-UAV overlay text) and the static overlay
     (:func:`overlay_mask`: pixels near-white in every one of the first ``overlay_frames``
     frames — the reticle of the Anti-UAV recordings) are excluded from every search. The
-    target's polarity (dark or bright) comes from the template (``polarity=auto``).
+    target's polarity (dark or bright) comes from the first box's template (below).
+
+Replay parameters (:func:`replay_params`, where the caller left the defaults)
+    Ground-to-air footage is not the paper's air-to-air setting: the target crosses masts,
+    towers, tree lines and cloud edges, and the video runs at 25 Hz instead of 1 Hz. Four
+    settings follow from that, each derived rather than tuned (they were worked out on seq18
+    and seq40 of the development set; seq05 was held out and stays at 100 % CD):
+    line-element hat filters (``hat_shape='lines'``: thin elongated clutter is background),
+    the first box's template as an anchor when the track's own template fails
+    (``tr_anchor``), the target's polarity from the first box, and a tracking window of
+    ±4σ of the hint's one-frame prediction error (:func:`replay_window_px`; 46 × 20 px for
+    ft1 at 25 fps). ``replay_defaults=False`` runs the paper's settings instead.
 
 Metrics: the paper's, on frames 1…N−1 (frame 0 gives the start to every tracker alike).
 
 Track deletion: ``N_d`` follows the frame rate with 1 s of coasting
 (:meth:`~vision.params.TrackerParams.for_rate`, ``coast_s``; 25 frames at 25 fps) unless set
 with ``--set N_d=…``. The hint's attitude-change error grows like Table 4's 1-s figure times
-√t, so after ~1 s of coasting the prediction has left the 50×50 window (28 px for ft1's
-profile); coasting longer lets the window drift onto clutter (measured on seq18: 3 s of
-coasting put the track on the tower's lights).
+√t, so after ~1 s of coasting the prediction has left the paper's 50×50 window (28 px for
+ft1's profile); coasting longer lets the window drift onto clutter (measured on seq18: 3 s
+of coasting put the track on the tower's lights).
 """
 
 from __future__ import annotations
@@ -83,6 +94,8 @@ __all__ = [
     "open_frames",
     "overlay_mask",
     "read_ground_truth",
+    "replay_params",
+    "replay_window_px",
     "run_sequence",
     "simulate_hints",
     "sequence_camera",
@@ -399,6 +412,115 @@ def _template_from_box(frame: np.ndarray, box, margin: int = 4):
     return crop, centre
 
 
+#: Half-width of the tracking window in standard deviations of the one-frame prediction error.
+WINDOW_SIGMAS = 4.0
+_REPLAY_KEYS = ("hat_shape", "tr_anchor", "polarity", "W_u_tr", "W_v_tr")
+
+
+def replay_window_px(profile: str, fps: float, min_wh_px=(0.0, 0.0),
+                     max_px: int = 50) -> tuple[int, int]:
+    """Tracking window ``(W_u_tr, W_v_tr)`` covering the hint's one-frame prediction error.
+
+    The eq. (4) prediction carries the change of the attitude error over one frame; the
+    simulated one (:func:`simulate_hints`) changes by Table 4's 1-s standard deviation
+    ``s₄`` times ``√Δt`` (its correlation time is far longer than a frame: a random walk),
+    5.7 × 2.3 px at 25 fps for ft1. The window spans ``±WINDOW_SIGMAS`` of that per axis, at
+    least the target's size (a window narrower than the box it searches for means nothing),
+    at most ``max_px`` (the paper's 50 px, chosen for its 1-Hz frames). A window larger than
+    the error only lets the morphological filter find clutter: on the development sequences
+    the paper's 50 px in v let it lock onto a mast 30 px above the target.
+
+    Parameters
+    ----------
+    profile : {'ft1', 'ft2', 'ft3'}
+    fps : float
+        Frame rate, Hz.
+    min_wh_px : (float, float)
+        Smallest window (the target's box size), px.
+    max_px : int
+
+    Returns
+    -------
+    (int, int)
+        Even window sizes, px.
+    """
+    if profile not in HINT_PROFILES:
+        raise ValueError(f"--hint-profile: {profile!r} not in {sorted(HINT_PROFILES)}")
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps: {fps!r} must be > 0")
+    s4 = HINT_PROFILES[profile][1]
+    out = []
+    for s, lo in zip(s4, min_wh_px):
+        half = max(WINDOW_SIGMAS * s / math.sqrt(fps), 0.5 * float(lo), 1.0)
+        out.append(int(min(2 * math.ceil(half), max_px)))
+    return out[0], out[1]
+
+
+def replay_params(params, fps: float, profile: str, first_crop: np.ndarray | None = None,
+                  first_box=None, keep=()):
+    """The tracker's parameters for a replay of ground-to-air footage (``track-sequence``).
+
+    Each is applied only where ``params`` holds the :class:`~vision.params.TrackerParams`
+    default and the caller did not name it in ``keep`` (a value the caller set is kept, even
+    when it equals the default: ``--set hat_shape=rect``):
+
+    * ``hat_shape='lines'``: line-element hat filters
+      (:func:`vision.morphology.line_hat_filter`) for matching and the morphological filter.
+      Ground-to-air footage puts the target across masts, towers, tree lines and cloud edges,
+      which a rectangle's top-hat keeps at full contrast next to the target (measured on the
+      development sequences: the first box's template scores > 0.86 at the true position in
+      64 % of the frames with the rectangle, 99 % with the lines, on the one with a tower and
+      trees; CD 80 → 94 %).
+    * ``tr_anchor=True``: the first box's template (the database's) is tried where the
+      track's own template fails (:func:`vision.tracker._anchor_match`): after the target has
+      crossed clutter the template cut on it no longer fits.
+    * ``polarity``: the first box's (dark or bright, :func:`vision.morphology.
+      template_polarity`) rather than each template's own: the target's polarity does not
+      change within a recording, while a template cut on clutter (bright treetops around a
+      bright target) can read as "unclear" and switch the matching to grey levels.
+    * ``W_u_tr``, ``W_v_tr``: :func:`replay_window_px` (the one-frame hint error at the
+      video's rate instead of the paper's 1 Hz).
+
+    Parameters
+    ----------
+    params : TrackerParams
+    fps : float
+    profile : str
+    first_crop : ndarray, optional
+        The first box's template (grey), for the polarity.
+    first_box : (x, y, w, h), optional
+        The first box, for the smallest window.
+    keep : iterable of str
+        Parameters the caller set explicitly (never replaced).
+
+    Returns
+    -------
+    TrackerParams
+    """
+    from vision.morphology import template_polarity
+    from vision.params import TrackerParams
+
+    d = TrackerParams()
+    keep = frozenset(keep)
+
+    def free(*names):  # at the default and not set by the caller
+        return all(n not in keep and getattr(params, n) == getattr(d, n) for n in names)
+
+    ch: dict[str, Any] = {}
+    if free("hat_shape"):
+        ch["hat_shape"] = "lines"
+    if free("tr_anchor"):
+        ch["tr_anchor"] = True
+    if free("polarity") and first_crop is not None:
+        pol = template_polarity(first_crop)
+        if pol in ("dark", "bright"):
+            ch["polarity"] = pol
+    if free("W_u_tr", "W_v_tr"):
+        wh = (0.0, 0.0) if first_box is None else (float(first_box[2]), float(first_box[3]))
+        ch["W_u_tr"], ch["W_v_tr"] = replay_window_px(profile, fps, wh, d.W_u_tr)
+    return params.replace(**ch)
+
+
 @dataclass(frozen=True)
 class _FirstFrameSelector:
     image: np.ndarray
@@ -420,8 +542,8 @@ def run_sequence(path: str | os.PathLike, gt: str | os.PathLike, gt_format: str 
                  velocity_noise_mps: float = 0.1, template_range_factor: float = 3.0,
                  set_rate: bool = True, threads: int | None = 1,
                  out: str | os.PathLike | None = None, overlay_frames: int = 50,
-                 max_frames: int | None = None, coast_s: float = 1.0, progress: bool = False
-                 ) -> tuple[list, dict[str, Any]]:
+                 max_frames: int | None = None, coast_s: float = 1.0, progress: bool = False,
+                 replay_defaults: bool = True, explicit=()) -> tuple[list, dict[str, Any]]:
     """Run the front-end on a recorded sequence and score it against its ground truth.
 
     Parameters
@@ -441,6 +563,13 @@ def run_sequence(path: str | os.PathLike, gt: str | os.PathLike, gt_format: str 
         Replace ``N_d`` by ``params.for_rate(fps, coast_s)``.
     coast_s : float
         Coasting time before a track is deleted, s (module docstring).
+    replay_defaults : bool
+        Apply :func:`replay_params` (line-element hat filters, the anchor template, the
+        target's polarity from the first box, the tracking window from the hint statistics)
+        to the parameters the caller left at their defaults.
+    explicit : iterable of str
+        Parameters the caller set explicitly (``--set``): :func:`replay_params` keeps them
+        even where they equal the default.
     overlay_frames : int
         Mask the static overlay found in the first this many frames (:func:`overlay_mask`);
         0: no overlay mask.
@@ -490,6 +619,12 @@ def run_sequence(path: str | os.PathLike, gt: str | os.PathLike, gt_format: str 
     params = params if params is not None else TrackerParams()
     if set_rate:
         params = params.replace(N_d=params.for_rate(src.fps, coast_s).N_d)
+    first = next(iter(src), None)
+    if first is None:
+        raise ValueError(f"{path}: the first frame is unreadable")
+    crop, centre = _template_from_box(first, boxes[0])
+    if replay_defaults:
+        params = replay_params(params, src.fps, profile, crop, boxes[0], keep=explicit)
     camera = sequence_camera(src.size[0], src.size[1], focal_px)
     rng = np.random.default_rng(seed)
     hints = simulate_hints(boxes, camera, src.fps, rng, profile, params.target_span_m,
@@ -520,7 +655,6 @@ def run_sequence(path: str | os.PathLike, gt: str | os.PathLike, gt_format: str 
             if i == 0:
                 if img is None:
                     raise ValueError(f"{path}: the first frame is unreadable")
-                crop, centre = _template_from_box(img, boxes[0])
                 selector = _FirstFrameSelector(crop, float(hints.range_m[0]), centre,
                                                float(template_range_factor))
             r = hints.rho_n[i]
@@ -560,6 +694,7 @@ def run_sequence(path: str | os.PathLike, gt: str | os.PathLike, gt_format: str 
     metrics = {k: d[k] for k in keys}
     metrics["fps"] = n / elapsed if elapsed > 0 else float("nan")
     metrics["ms_per_frame"] = 1e3 * elapsed / n if n else float("nan")
+    metrics["params"] = {k: getattr(params, k) for k in _REPLAY_KEYS}
     metrics.update({"n_in": d["n_in"], "n_out": d["n_out"], "n_err": d["n_err"],
                     "table8": d["table8"], "sequence": str(path), "seed": int(seed),
                     "profile": profile, "video_fps": src.fps, "N_d": params.N_d,

@@ -67,6 +67,7 @@ __all__ = [
     "FlightInputs",
     "attitude_at",
     "broadcast_relative_position",
+    "identity_swaps",
     "load_inputs",
     "make_selector",
     "read_track_csv",
@@ -624,6 +625,41 @@ def _metrics_dict(m) -> dict[str, Any]:
     return out
 
 
+def identity_swaps(results: Sequence, name: str, inputs: FlightInputs,
+                   tau_pix: float = 10.0) -> np.ndarray:
+    """Frames where ``name``'s measurement lies on *another* target (an identity swap).
+
+    A measurement of target ``name`` within ``tau_pix`` px on both axes of another target's
+    true pixel (that target in the image) has taken the other's identity. The paper's metrics
+    already score it as a wrong detection (WD, or FA when ``name`` itself is out of view);
+    this count tells swaps apart from other WDs (several targets only; all False with one).
+
+    Parameters
+    ----------
+    results : sequence of vision.tracker.TrackResult, length N
+        ``name``'s results, one per frame.
+    name : str
+    inputs : FlightInputs
+        Truth of every target (``in_fov``, ``u_true``, ``v_true``).
+    tau_pix : float
+        Pixel threshold, px.
+
+    Returns
+    -------
+    ndarray of bool, shape (N,)
+    """
+    u = np.array([r.u if r.declared else np.nan for r in results], dtype=float)
+    v = np.array([r.v if r.declared else np.nan for r in results], dtype=float)
+    out = np.zeros(u.shape, bool)
+    for other in inputs.targets:
+        if other == name:
+            continue
+        ut, vt = inputs.u_true[other], inputs.v_true[other]
+        with np.errstate(invalid="ignore"):
+            out |= inputs.in_fov[other] & (np.abs(u - ut) < tau_pix) & (np.abs(v - vt) < tau_pix)
+    return out
+
+
 def summarize(inputs: FlightInputs, results: Mapping[str, list], seconds: float,
               params=None, wall_seconds: float | None = None) -> dict[str, Any]:
     """The metrics JSON of ``coopnav track`` (keys documented in docs/vision.md).
@@ -651,6 +687,9 @@ def summarize(inputs: FlightInputs, results: Mapping[str, list], seconds: float,
         d["prediction_detection"] = prediction_error_stats(
             upr, vpr, inputs.u_true[name], inputs.v_true[name], inputs.in_fov[name],
             W_v_det=params.W_v_det).to_dict()
+        sw = identity_swaps(res, name, inputs, params.tau_pix)
+        d["swaps"] = int(sw.sum())
+        d["swap_pct"] = 100.0 * float(sw.mean()) if sw.size else 0.0
         per[name] = d
         n_upd += m.N_upd
         pooled["declared"].append([r.declared for r in res])
@@ -669,6 +708,9 @@ def summarize(inputs: FlightInputs, results: Mapping[str, list], seconds: float,
                             params.tau_pix)
         top = _metrics_dict(m)
     n = inputs.n_frames
+    n_pairs = sum(len(results[name]) for name in inputs.targets)
+    top["swaps"] = int(sum(per[name]["swaps"] for name in inputs.targets))
+    top["swap_pct"] = 100.0 * top["swaps"] / n_pairs if n_pairs else 0.0
     top["fps"] = n / seconds if seconds > 0 else _NAN
     top["ms_per_frame"] = 1e3 * seconds / n if n else _NAN
     if wall_seconds is not None:

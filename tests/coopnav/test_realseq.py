@@ -23,6 +23,8 @@ from coopnav.pipeline.realseq import (
     open_frames,
     overlay_mask,
     read_ground_truth,
+    replay_params,
+    replay_window_px,
     run_sequence,
     sequence_camera,
     simulate_hints,
@@ -196,6 +198,92 @@ def test_run_sequence_failure_paths(tmp_path, seq):
     assert mg["n_out"] == 5
 
 
+# ------------------------------------------------------------------ replay parameters
+def test_replay_window_covers_the_one_frame_hint_error():
+    # ft1: Table 4's 28.3 x 11.7 px per second, a random walk: 5.66 x 2.34 px per frame at
+    # 25 fps; +-4 sigma -> 22.6 and 9.4 px half-widths.
+    assert replay_window_px("ft1", 25.0) == (46, 20)
+    assert replay_window_px("ft3", 25.0) == (22, 18)
+    # Never narrower than the target's box, never wider than the paper's 50 px.
+    assert replay_window_px("ft1", 25.0, (15.0, 30.0)) == (46, 30)
+    assert replay_window_px("ft1", 1.0) == (50, 50)
+    with pytest.raises(ValueError, match="hint-profile"):
+        replay_window_px("ft9", 25.0)
+    with pytest.raises(ValueError, match="fps"):
+        replay_window_px("ft1", 0.0)
+
+
+def test_replay_params_fill_only_what_the_caller_left_at_default():
+    from vision.params import TrackerParams
+
+    dark = np.full((16, 20), 120.0, np.float32)
+    dark[5:11, 6:14] = 60.0
+    p = replay_params(TrackerParams(), 25.0, "ft1", dark, (0, 0, 12, 8))
+    assert (p.hat_shape, p.tr_anchor, p.polarity, p.W_u_tr, p.W_v_tr) == (
+        "lines", True, "dark", 46, 20)
+    mine = TrackerParams(polarity="both", W_u_tr=60, tau_det=0.8)
+    q = replay_params(mine, 25.0, "ft1", dark, (0, 0, 12, 8))
+    assert (q.polarity, q.W_u_tr, q.W_v_tr, q.tau_det) == ("both", 60, 50, 0.8)
+    # An unclear first template leaves the automatic polarity.
+    flat = np.random.default_rng(0).normal(100.0, 1.0, (16, 20)).astype(np.float32)
+    assert replay_params(TrackerParams(), 25.0, "ft1", flat).polarity == "auto"
+    # A value the caller set explicitly is kept even where it equals the default (--set hat_shape=rect).
+    d = TrackerParams()
+    k = replay_params(d, 25.0, "ft1", dark, (0, 0, 12, 8), keep={"hat_shape", "W_v_tr"})
+    assert (k.hat_shape, k.tr_anchor, k.W_u_tr, k.W_v_tr) == (d.hat_shape, True, d.W_u_tr, d.W_v_tr)
+
+
+def test_track_sequence_cli_keeps_an_explicit_default(tmp_path, monkeypatch):
+    import coopnav.pipeline.realseq as rs
+    from coopnav.cli import main
+
+    seen = {}
+
+    def fake_run_sequence(*a, **kw):
+        seen.update(kw)
+        return [], {}
+
+    monkeypatch.setattr(rs, "run_sequence", fake_run_sequence)
+    main(["track-sequence", str(tmp_path), "--gt", str(tmp_path / "gt.txt"), "--set", "hat_shape=rect",
+          "--set", "N_d=4", "--json"])
+    assert seen["explicit"] == {"hat_shape", "N_d"} and seen["set_rate"] is False
+
+
+def _make_pole_sequence(root: Path, bright: bool, n: int = 60):
+    """A 12x8 px target crossing a 6-px pole of the same polarity (a mast in the sky)."""
+    rng = np.random.default_rng(5)
+    yy, xx = np.mgrid[0:H, 0:W]
+    d = root / f"pole_{bright}"
+    d.mkdir()
+    boxes = []
+    sign = 1.0 if bright else -1.0
+    for k in range(n):
+        cx, cy = 110.0 + 2.0 * k, 150.0 + 0.3 * k
+        img = 90.0 + 20.0 * (yy / H) + rng.normal(0.0, 2.0, (H, W))
+        img[:, 176:182] += 60.0 if bright else -50.0
+        img += 45.0 * sign * np.exp(-(((xx - cx) / 4.0) ** 2 + ((yy - cy) / 2.6) ** 2))
+        img = np.clip(img, 0, 255).astype(np.uint8)
+        cv2.putText(img, f"T {k:03d}", (5, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.7, 255, 2)
+        cv2.imwrite(str(d / f"{k:05d}.png"), img)
+        boxes.append((cx - 6.0 + 0.5, cy - 4.0 + 0.5, 12.0, 8.0))
+    gt = root / f"gt_pole_{bright}.txt"
+    gt.write_text("\n".join(" ".join(f"{v:.2f}" for v in b) for b in boxes) + "\n")
+    return d, gt
+
+
+@pytest.mark.parametrize("bright", [True, False])
+def test_replay_tracks_a_target_across_a_pole(tmp_path, bright):
+    d, gt = _make_pole_sequence(tmp_path, bright)
+    _, m = run_sequence(d, gt, seed=1, mask_top=40)
+    assert m["params"]["hat_shape"] == "lines" and m["params"]["tr_anchor"] is True
+    assert m["params"]["polarity"] == ("bright" if bright else "dark")
+    assert m["CD"] == 100.0 and m["FA_WD"] == 0.0
+    # The paper's settings (rectangle, no anchor, 50 px window) lose it on the pole.
+    _, m0 = run_sequence(d, gt, seed=1, mask_top=40, replay_defaults=False)
+    assert m0["params"]["hat_shape"] == "rect" and m0["params"]["W_v_tr"] == 50
+    assert m0["CD"] < 97.0
+
+
 def test_cli_track_sequence(seq, capsys):
     d, gt, _, _ = seq
     rc = main(["track-sequence", str(d), "--gt", str(gt), "--json", "--mask-top", "40",
@@ -211,3 +299,12 @@ def test_real_sequence_start():
     video, gt = REAL / "seq05.avi", REAL / "seq05_gt.txt"
     _, m = run_sequence(video, gt, max_frames=150)
     assert m["frames"] == 149 and m["CD"] >= 95.0 and m["FA_WD"] <= 1.0
+
+
+@pytest.mark.skipif(not REAL.is_dir(), reason=f"real sequences absent ({REAL})")
+def test_real_sequence_pole_crossing():
+    # seq40: the target crosses a bright pole (frames ~540-590); the paper's settings lose
+    # it there for ~2 s (91 % CD over the first 600 frames), the replay's keep it (99 %).
+    video, gt = REAL / "seq40.avi", REAL / "seq40_gt.txt"
+    _, m = run_sequence(video, gt, max_frames=600)
+    assert m["CD"] >= 97.0 and m["FA_WD"] <= 1.0

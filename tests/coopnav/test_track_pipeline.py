@@ -285,3 +285,37 @@ def test_cli_sweep_json(flights, tmp_path, capsys):
     res = json.loads(capsys.readouterr().out)
     assert rc == 0 and res["param"] == "W_v_det" and len(res["rows"]) == 2
     assert res["png"] is None and (tmp_path / "sweep_W_v_det.csv").exists()
+
+
+def test_identity_swaps_are_counted_and_scored_wd(tmp_path):
+    """A measurement of one deputy on the other deputy is a swap, and a WD in the metrics."""
+    from pathlib import Path
+
+    from coopnav.pipeline.track import FlightInputs, identity_swaps
+    from vision.tracker import TrackResult
+
+    n = 4
+    t_ns = np.arange(n, dtype=np.int64) * 10**9
+    truth = {"a": (np.array([100.0] * n), np.array([200.0] * n)),
+             "b": (np.array([500.0] * n), np.array([210.0] * n))}
+    inputs = FlightInputs(
+        Path(tmp_path), "chief", ("a", "b"), t_ns, None, np.eye(3), np.tile(np.eye(3), (n, 1, 1)),
+        {k: np.zeros((n, 3)) for k in truth}, {k: np.zeros((n, 3)) for k in truth},
+        {k: np.array([True, True, True, False]) for k in truth},
+        {k: truth[k][0] for k in truth}, {k: truth[k][1] for k in truth},
+        {k: np.full(n, 80.0) for k in truth}, lambda i: None)
+
+    def res(u, v):
+        if u is None:
+            return TrackResult(t=0.0, target="a", status="lost", method="NONE")
+        return TrackResult(t=0.0, target="a", status="tracked", method="TM_IN", u=u, v=v)
+
+    # a: right, on b (swap), lost, on b's position while b is out of view (no swap: FA).
+    out_a = [res(100.5, 200.2), res(501.0, 211.0), res(None, None), res(500.0, 210.0)]
+    out_b = [res(500.0, 210.0)] * 3 + [res(None, None)]
+    sw = identity_swaps(out_a, "a", inputs)
+    assert sw.tolist() == [False, True, False, False]
+    assert not identity_swaps(out_b, "b", inputs).any()
+    m = summarize(inputs, {"a": out_a, "b": out_b}, 1.0)
+    assert m["targets"]["a"]["swaps"] == 1 and m["targets"]["a"]["WD"] == 25.0
+    assert m["swaps"] == 1 and m["swap_pct"] == pytest.approx(100.0 / 8)
