@@ -174,7 +174,9 @@ class TrackResult:
         the image.
     method : {'DET', 'TM_IN', 'MF', 'TM_OUT', 'NONE'}
     u, v : float
-        Sub-pixel (distorted) pixel of the target centre, px; NaN without a measurement.
+        Sub-pixel (distorted) pixel of the target centre, px; NaN without a measurement, but
+        for ``assoc_other_target`` the refused candidate's (with its ``los_c``, ``cov_uv``,
+        ``cov_los``: a peak or blob that fits another target's hint better).
     los_c : ndarray, shape (3,)
         Unit LOS in the camera frame, undistorted (``camera.unproject``).
     cov_uv : ndarray, shape (2, 2)
@@ -1092,6 +1094,15 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                  detail, u_pr, v_pr, range_m, last_score, in_image, tpl, tpl_range)
 
 
+def _refused(failed: TrackResult, found: TrackResult) -> TrackResult:
+    """A failure that keeps the refused candidate: an association refusal (``assoc_other_target``)
+    is no measurement of this target, but the blob or peak is real and some other target's —
+    a navigation filter that knows every target's direction better than the hints can still
+    attribute it (:func:`coopnav.estimation.chief.build_los`). ``status`` stays ``lost``, so
+    the paper's metrics and every reader of measurements ignore it."""
+    return replace(failed, u=found.u, v=found.v, los_c=found.los_c, cov_uv=found.cov_uv, cov_los=found.cov_los)
+
+
 def _fail(state: TrackState, frame: _Frame, name: str, params: TrackerParams, reason: str,
           detail: str, u_pr: float, v_pr: float, range_m: float, score: float, in_image: bool,
           tpl=None, tpl_range=_NAN) -> tuple[TrackState, TrackResult]:
@@ -1290,10 +1301,11 @@ class Tracker:
             if res.declared:
                 other = self._hint_conflict(name, res, hints, offsets, frame.t)
                 if other:
-                    states[name], res = _fail(
+                    states[name], failed = _fail(
                         before, frame, name, p, "assoc_other_target",
                         f"{res.detail};{_assoc_note(other)}@({res.u:.1f}/{res.v:.1f})", res.u_pr, res.v_pr,
                         res.range_m, res.score, True)
+                    res = _refused(failed, res)
             out[name] = res
             if res.declared:
                 if len(targets) > 1:  # a claim only keeps the other targets off this pixel
@@ -1354,9 +1366,9 @@ class Tracker:
             other = self._hint_conflict(name, res, hints, offsets, frame.t, detection=lone)
             if other:
                 states[name] = self._states.get(name, TrackState())
-                out[name] = _none(frame, name, "lost", "assoc_other_target",
-                                  f"{res.detail};{_assoc_note(other)}@({res.u:.1f}/{res.v:.1f})", res.u_pr,
-                                  res.v_pr, res.range_m, res.score)
+                out[name] = _refused(_none(frame, name, "lost", "assoc_other_target",
+                                           f"{res.detail};{_assoc_note(other)}@({res.u:.1f}/{res.v:.1f})",
+                                           res.u_pr, res.v_pr, res.range_m, res.score), res)
             elif name in hints:
                 offsets[name] = np.array([res.u, res.v]) - hints[name]
         if offsets:

@@ -71,6 +71,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2
 
 from coopnav.estimation.common import (
     InitConfig,
@@ -467,12 +468,24 @@ class LosBuild:
         Time each measurement can reach the filter, s.
     frames : dict
         Counts per deputy: ``observed`` (frames with a LOS), ``no_baseline`` (no relative
-        position bracketing the frame), ``outliers`` (injected).
+        position bracketing the frame), ``outliers`` (injected), ``candidates`` (refused
+        detections offered to this deputy, below).
+    group : ndarray (K,) int
+        −1 for the tracker's measurements. A detection the tracker refused because it fitted
+        another deputy's hint better (``assoc_other_target``: its hints come from the
+        autopilot's attitude, degrees off) is offered to *every* deputy, as one measurement
+        per deputy sharing a group number; the filter, whose attitude is known to hundredths
+        of a degree, attributes it to the one deputy it fits, if any (:func:`run_chief`).
+    separation : ndarray (K,)
+        For a group's measurements: the smallest angle between the deputies' directions, rad
+        (the attribution is made only while the filter's gate is well inside half of it).
     """
 
     measurements: list
     arrival: np.ndarray
     frames: dict
+    group: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    separation: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def _relative_epochs(flight, chief: str, deputy: str, relpos: str):
@@ -617,7 +630,8 @@ def build_los(flight, chief: str, imu, fixes, cfg: LosConfig, *, tracks=None) ->
     k_m = cfg.mount_inflation if cfg.mount_inflation is not None else mount_inflation(len(deputies))
     R_mount = math.radians(cfg.mount_sigma_deg) ** 2 * k_m * np.eye(2)
     tilt = math.radians(cfg.deputy_tilt_sigma_deg)
-    meas, arrival, frames = [], [], {}
+    meas, arrival, frames, group = [], [], {}, []
+    cand = _refused_candidates(tracks) if cfg.source == "vision" and len(deputies) > 1 else None
     for dep in deputies:
         t_e, rho_b, cov_b, carr = _relative_epochs(flight, chief, dep, cfg.relpos)
         # local vertical: base-antenna NED → n, with the chief's fix position at the epoch
@@ -641,10 +655,19 @@ def build_los(flight, chief: str, imu, fixes, cfg: LosConfig, *, tracks=None) ->
         rxy = float(np.hypot(r_d[0], r_d[1]))
         var_off = np.diag([rxy**2 / 2 + (r_d[2] * tilt) ** 2] * 2 + [(rxy * tilt) ** 2])
         t_ns, _uv, los, cov3 = los_observations(flight, chief, dep, cfg, camera, rng, tracks)
+        n_real = t_ns.size
+        gid = np.full(n_real, -1)
+        if cand is not None and cand["t_ns"].size:  # the refused detections, offered to this deputy too
+            c_ns, _c_uv, c_los, c_cov3 = los_observations(flight, chief, dep, cfg, camera, rng,
+                                                           {**cand, "target": np.full(cand["t_ns"].size, dep, object)})
+            t_ns, los = np.concatenate([t_ns, c_ns]), np.concatenate([los, c_los])
+            cov3 = np.concatenate([cov3, c_cov3])
+            assert c_ns.size == cand["t_ns"].size  # (_refused_candidates keeps only valid rows)
+            gid = np.concatenate([gid, cand["group"]])
         t_f = t_ns * 1e-9 + t_off
         te = t_e * 1e-9
         k = np.searchsorted(te, t_f, side="right") - 1
-        n_obs, n_nobase, n_out = 0, 0, 0
+        n_obs, n_nobase, n_out, n_cand = 0, 0, 0, 0
         for f in range(t_f.size):
             kk = k[f]
             if kk < 0 or kk + 1 >= te.size:
@@ -672,7 +695,7 @@ def build_los(flight, chief: str, imu, fixes, cfg: LosConfig, *, tracks=None) ->
                 g = B.T @ np.cross(u, w_c)
                 R2 = R2 + cfg.time_sigma_s**2 * np.outer(g, g)
             R2 = R2 + R_mount
-            if cfg.outlier_frac > 0.0 and rng.random() < cfg.outlier_frac:
+            if f < n_real and cfg.outlier_frac > 0.0 and rng.random() < cfg.outlier_frac:
                 phi = rng.uniform(0.0, 2.0 * math.pi)
                 axis = B @ np.array([math.cos(phi), math.sin(phi)])
                 u = so3.exp(math.radians(cfg.outlier_deg) * axis) @ u
@@ -683,9 +706,35 @@ def build_los(flight, chief: str, imu, fixes, cfg: LosConfig, *, tracks=None) ->
             meas.append(LosMeasurement(t=float(t_f[f]), los_c=u, R_los=R2, rho_n=rho_f, R_rho=R_rho,
                                        C_bc=C_bc, source=dep, lever_arm_b=lever_b))
             arrival.append(max(float(t_ns[f] * 1e-9), float(arr_e[kk + 1])))
-            n_obs += 1
-        frames[dep] = {"observed": n_obs, "no_baseline": n_nobase, "outliers": n_out}
-    return LosBuild(meas, np.array(arrival, dtype=float), frames)
+            group.append(int(gid[f]))
+            n_obs += f < n_real
+            n_cand += f >= n_real
+        frames[dep] = {"observed": n_obs, "no_baseline": n_nobase, "outliers": n_out, "candidates": n_cand}
+    group = np.array(group, dtype=int)
+    separation = np.full(group.size, np.nan)
+    for g in np.unique(group[group >= 0]):
+        idx = np.flatnonzero(group == g)
+        d = [meas[i].rho_n / np.linalg.norm(meas[i].rho_n) for i in idx]
+        sep = min((math.acos(float(np.clip(a @ b, -1.0, 1.0))) for i, a in enumerate(d) for b in d[i + 1:]),
+                  default=0.0)  # one deputy with a baseline only: no attribution
+        separation[idx] = sep
+    return LosBuild(meas, np.array(arrival, dtype=float), frames, group, separation)
+
+
+def _refused_candidates(tracks) -> dict:
+    """The rows of ``track.csv`` the tracker refused as another target's (``assoc_other_target``
+    with a position), as ``detected`` rows, plus ``group`` (their row number)."""
+    reason = np.array([str(x).strip() for x in tracks.get("reason", np.zeros(0, object))], dtype=object)
+    if reason.size == 0:
+        return {"t_ns": np.zeros(0, np.int64), "group": np.zeros(0, int)}
+    num = np.column_stack([tracks[k] for k in ("u", "v", "los_x", "los_y", "los_z", "cov_uu", "cov_uv", "cov_vv")])
+    ok = np.all(np.isfinite(num), axis=1) & (tracks["cov_uu"] > 0) \
+        & (tracks["cov_uu"] * tracks["cov_vv"] - tracks["cov_uv"] ** 2 > 0)
+    keep = np.flatnonzero((reason == "assoc_other_target") & ok)  # what los_observations keeps
+    out = {k: np.asarray(v)[keep] for k, v in tracks.items() if np.ndim(v) == 1 and len(v) == len(reason)}
+    out["status"] = np.full(keep.size, "detected", dtype=object)
+    out["group"] = keep
+    return out
 
 
 # -------------------------------------------------------------------------------- the run
@@ -857,6 +906,13 @@ def _los_heading_sigma(m, floor: float) -> float:
     var_los = float(np.max(np.linalg.eigvalsh(np.asarray(m.R_los, dtype=float)[:2, :2])))
     var_rho = float(np.trace(np.asarray(m.R_rho, dtype=float))) / float(m.rho_n @ m.rho_n)
     return max(floor, math.sqrt(max(var_los, 0.0) + var_rho))
+
+
+def _los_angle(C_nb: np.ndarray, m) -> float:
+    """Angle between the measured LOS (through ``C_nb``) and the baseline direction, rad."""
+    u_n = C_nb @ (m.C_bc @ m.los_c)
+    rho = m.rho_n - C_nb @ m.lever_arm_b
+    return math.acos(float(np.clip(u_n @ rho / (np.linalg.norm(u_n) * np.linalg.norm(rho)), -1.0, 1.0)))
 
 
 def _los_heading_offset(C_nb: np.ndarray, m) -> float:
@@ -1090,6 +1146,11 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
                                      max_rate=max_rate, tol=config.consistency_tol)
 
         candidates: dict[str, list] = {}  # per deputy: LOS waiting for an alignment
+        # refused detections offered to every deputy (LosBuild.group): id → (group, separation)
+        offered = {id(x): (int(g), float(sp)) for x, g, sp in zip(inp.los.measurements, inp.los.group,
+                                                                  inp.los.separation) if g >= 0}
+        attributed: set[int] = set()
+        gate_k = math.sqrt(float(chi2.ppf(config.gate_prob, 2)))
         last_accepted = None  # the last LOS the filter accepted
         mag_vetoed = held = 0
         rejected: list = []  # the LOS of the current rejection streak
@@ -1110,6 +1171,17 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
                         mag_skipped += 1
                         continue
                     mag_used += 1
+                if isinstance(m, LosMeasurement) and id(m) in offered:
+                    g, sep = offered[id(m)]
+                    if los_on and g not in attributed:
+                        st, P = ekf.estimate_at(ekf.t)
+                        C_m = st.C_nb @ gyro.between(ekf.t, m.t, st.b_g)
+                        sig_att = math.sqrt(float(np.max(np.linalg.eigvalsh(P[layout.att, layout.att]))))
+                        radius = gate_k * math.hypot(sig_att, _los_heading_sigma(m, 0.0))
+                        # attributed only if it fits this deputy and the gate cannot reach another
+                        if radius < 0.5 * sep and _los_angle(C_m, m) <= radius and ekf.update(m).accepted:
+                            attributed.add(g)
+                    continue
                 if isinstance(m, LosMeasurement) and config.align_above_deg > 0.0:
                     st, P = ekf.estimate_at(ekf.t)
                     sig_yaw = math.sqrt(P[i_yaw, i_yaw])
@@ -1191,6 +1263,7 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
         mag_used=mag_used, mag_skipped=mag_skipped, late_replayed=late_replayed, too_late=too_late,
         recoveries=len(recoveries), alignments=len(alignments), los_held_for_alignment=held,
         alignments_vetoed_by_mag=mag_vetoed, alignment_deg=[a for _, a in alignments],
+        los_offered=int(np.unique(inp.los.group[inp.los.group >= 0]).size), los_attributed=len(attributed),
         recovery_times_s=recoveries, engine=config.engine)
     return ChiefRun(t_out_ns, est, layout, metrics, summary, counts, nis_log)
 

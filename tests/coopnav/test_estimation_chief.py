@@ -193,6 +193,37 @@ def test_rigid_heading_fit_accepts_a_drift_and_rejects_a_wandering_track():
                              np.full(4, 1e-3), max_rate=rate, tol=4.0)[0]
 
 
+def test_refused_detections_are_attributed_by_the_filter(flight2dep):
+    # the tracker refused deputy2's detections after 40 s (they fitted deputy1's hint better:
+    # hints carry the autopilot's heading error) and, every 5th frame, a clutter peak 150 px off;
+    # the filter, aligned on both deputies before, attributes the former and none of the latter
+    tracks = _tracks_from_labels(flight2dep, lambda t: (0.0, 0.0))
+    t = tracks["t_ns"] * 1e-9
+    refused = (tracks["target"] == "deputy2") & (t > 40.0)
+    junk = refused & (np.arange(t.size) % 5 == 0)
+    cam = Flight.open(flight2dep).camera("chief")
+    uv = np.column_stack([tracks["u"], tracks["v"]])
+    uv[junk] += 150.0
+    los = cam.unproject(uv)
+    tracks["u"], tracks["v"] = uv[:, 0], uv[:, 1]
+    tracks["los_x"], tracks["los_y"], tracks["los_z"] = los.T
+    tracks["status"] = np.where(refused, "lost", tracks["status"]).astype(object)
+    tracks["reason"] = np.where(refused, "assoc_other_target", "").astype(object)
+    cfg = ChiefConfig.from_name("los-cdgps", los_source="vision", converge_s=30.0)
+    run = run_chief(flight2dep, cfg, tracks=tracks)
+    s = run.summary
+    n_ref, n_junk = int(refused.sum()), int(junk.sum())
+    assert n_ref >= 30 and s["los_offered"] == n_ref
+    assert n_ref - n_junk - 3 <= s["los_attributed"] <= n_ref - n_junk  # every good one, no junk
+    assert run.counts["los:deputy2"]["used"] >= s["los_attributed"]
+    assert s["los_rejected"] <= 2 and s["recoveries"] == 0
+    assert s["heading_rmse_deg"] < 0.05
+    # without the candidates deputy2 is lost after 40 s
+    bare = {k: (v[~refused] if np.ndim(v) == 1 else v) for k, v in tracks.items()}
+    used_bare = run_chief(flight2dep, cfg, tracks=bare).counts["los:deputy2"]["used"]
+    assert used_bare < run.counts["los:deputy2"]["used"] - 20
+
+
 def test_outliers_are_rejected_counted_and_harmless(flight120, cdgps_run):
     run = run_chief(flight120, ChiefConfig.from_name("los-cdgps", los_seed=7, los_outlier_frac=0.1))
     n_out = run.summary["los_frames"]["deputy1"]["outliers"]
