@@ -5,7 +5,13 @@ Error state (``StateLayout``)
 ``δx = [δp_n (3), δv_n (3), δθ_n (3), δb_g (3), δb_a (3), extras…]`` with ``x = x̂ ⊕ δx``:
 additive everywhere except the attitude, ``C_nb = exp(δθ_n) Ĉ_nb`` (a small rotation in ``n``,
 "global" or left perturbation). Optional extras are ``clock_bias`` (m) and ``clock_drift``
-(m/s) for the son's receiver clock.
+(m/s) for the son's receiver clock, then any number of named **Gauss–Markov blocks**
+(:class:`GaussMarkovBlock`: a near-constant error of a sensor or of an input, e.g. the father's
+broadcast position bias, a barometer offset, a satellite's range bias), each with its own
+steady-state σ and correlation time. Their nominal values live in the filter
+(:attr:`ErrorStateEKF.blocks`), decay with ``exp(−T/τ)`` like their expectation, and reach the
+measurement models through :attr:`filters.models.ModelContext.blocks`. A layout without
+blocks (the chief's, ``with_clock()``) runs exactly the same arithmetic as before they existed.
 
 Continuous-time error dynamics (``n`` fixed to the earth, no transport rate)
 ----------------------------------------------------------------------------
@@ -16,6 +22,7 @@ Continuous-time error dynamics (``n`` fixed to the earth, no transport rate)
     δθ̇ = −[w_ie×] δθ − C_nb δb_g − C_nb n_g
     δḃ = −δb/τ + n_b             (τ = ∞: random walk)
     δḃ_clk = δd_clk + n_b,clk,   δḋ_clk = n_d,clk
+    δẋ_k = −δx_k/τ_k + n_k       (Gauss–Markov block k: PSD 2σ_k²/τ_k; τ = ∞: a constant)
 
 Gravity is the constant plumb-bob vector of :mod:`filters.ins` (as in the simulator), so there
 is no ``δv/δp`` gravity-gradient term. The noise densities are the Kalibr/EuRoC ones
@@ -94,6 +101,7 @@ from filters.ins import Environment, NavState, _dcm_into, _step, _x_from_state
 from filters.models import ModelContext, default_models
 
 __all__ = [
+    "GaussMarkovBlock",
     "StateLayout",
     "ImuNoise",
     "ClockNoise",
@@ -116,15 +124,66 @@ _TIME_EPS = 1e-9  # s: times closer than this are the same instant (no exact-flo
 
 
 @dataclass(frozen=True)
+class GaussMarkovBlock:
+    """A named block of first-order Gauss–Markov error states (``δẋ = −δx/τ + n``).
+
+    Parameters
+    ----------
+    name : str
+        Unique within a layout (``"father_bias"``, ``"baro_bias"``, ``"pr_bias:G07"`` …).
+    size : int
+        Number of states (≥ 1).
+    sigma : float or sequence of float
+        Steady-state 1σ of each state, in the state's unit (one value for all, or ``size``
+        values). The driving PSD is ``2σ²/τ``, so the variance stays at ``σ²`` in steady state.
+    tau_s : float or None
+        Correlation time, s; None = a random constant (no process noise, no decay).
+    """
+
+    name: str
+    size: int
+    sigma: float | tuple[float, ...]
+    tau_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"name: expected a non-empty str, got {self.name!r}")
+        if isinstance(self.size, bool) or not isinstance(self.size, int) or self.size < 1:
+            raise ValueError(f"size: block {self.name!r}: expected an integer >= 1, got {self.size!r}")
+        sig = np.broadcast_to(np.asarray(self.sigma, dtype=float), (self.size,))
+        if not np.all(np.isfinite(sig)) or np.any(sig < 0.0):
+            raise ValueError(f"sigma: block {self.name!r}: expected finite values >= 0, got {self.sigma!r}")
+        object.__setattr__(self, "sigma", tuple(float(x) for x in sig))
+        if self.tau_s is not None:
+            tau = float(self.tau_s)
+            if not (math.isfinite(tau) and tau > 0.0):
+                raise ValueError(f"tau_s: block {self.name!r}: must be > 0 s or None, got {self.tau_s!r}")
+            object.__setattr__(self, "tau_s", tau)
+
+    @property
+    def decay_rate(self) -> float:
+        """``1/τ``, 1/s (0 for a constant)."""
+        return 0.0 if self.tau_s is None else 1.0 / self.tau_s
+
+    @property
+    def psd(self) -> np.ndarray:
+        """Driving noise PSD per state, unit²/s, shape (size,)."""
+        return 2.0 * np.square(self.sigma) * self.decay_rate
+
+
+@dataclass(frozen=True)
 class StateLayout:
     """Where each block of the error state sits.
 
-    The 15 navigation states come first in a fixed order; ``extras`` follow in the given order.
+    The 15 navigation states come first in a fixed order; ``extras`` follow in the given order,
+    then the Gauss–Markov ``blocks`` in theirs.
 
     Parameters
     ----------
     extras : tuple of str
         Any of ``"clock_bias"`` (m) and ``"clock_drift"`` (m/s); both or neither.
+    blocks : tuple of GaussMarkovBlock
+        Named Gauss–Markov error blocks (unique names, distinct from the extras).
 
     Attributes
     ----------
@@ -135,6 +194,7 @@ class StateLayout:
     """
 
     extras: tuple[str, ...] = ()
+    blocks: tuple[GaussMarkovBlock, ...] = ()
 
     KNOWN_EXTRAS: ClassVar[tuple[str, ...]] = ("clock_bias", "clock_drift")
     p: ClassVar[slice] = slice(0, 3)
@@ -154,15 +214,51 @@ class StateLayout:
         if ("clock_bias" in extras) != ("clock_drift" in extras):
             raise ValueError("extras: clock_bias and clock_drift go together")
         object.__setattr__(self, "extras", extras)
+        blocks = tuple(self.blocks)
+        for b in blocks:
+            if not isinstance(b, GaussMarkovBlock):
+                raise ValueError(f"blocks: expected GaussMarkovBlock items, got {type(b).__name__}")
+        names = [b.name for b in blocks]
+        if len(set(names)) != len(names) or set(names) & set(extras):
+            raise ValueError(f"blocks: duplicate names in {names} (or shared with the extras)")
+        object.__setattr__(self, "blocks", blocks)
+        start = self.N_NAV + len(extras)
+        where = {}
+        for b in blocks:
+            where[b.name] = slice(start, start + b.size)
+            start += b.size
+        object.__setattr__(self, "_block_slices", where)
 
     @classmethod
-    def with_clock(cls) -> StateLayout:
-        """Layout with the receiver clock (17 states)."""
-        return cls(("clock_bias", "clock_drift"))
+    def with_clock(cls, blocks: Sequence[GaussMarkovBlock] = ()) -> StateLayout:
+        """Layout with the receiver clock (17 states), then the given blocks."""
+        return cls(("clock_bias", "clock_drift"), tuple(blocks))
 
     @property
     def dim(self) -> int:
+        return self.N_NAV + len(self.extras) + sum(b.size for b in self.blocks)
+
+    @property
+    def blocks_start(self) -> int:
+        """Index of the first Gauss–Markov state (= ``dim`` without blocks)."""
         return self.N_NAV + len(self.extras)
+
+    def has_block(self, name: str) -> bool:
+        """Whether the layout has the Gauss–Markov block ``name``."""
+        return name in self._block_slices
+
+    def block(self, name: str) -> slice:
+        """Slice of the Gauss–Markov block ``name`` in the error state.
+
+        Raises
+        ------
+        ValueError
+            If the layout has no such block.
+        """
+        try:
+            return self._block_slices[name]
+        except KeyError:
+            raise ValueError(f"layout: no block {name!r} (blocks: {list(self._block_slices)})") from None
 
     @property
     def has_clock(self) -> bool:
@@ -185,7 +281,8 @@ class StateLayout:
         """Names of the error states, for tables and CSV headers."""
         nav = [f"{b}_{a}" for b in ("dp", "dv", "dtheta") for a in ("n", "e", "d")]
         nav += [f"{b}_{a}" for b in ("dbg", "dba") for a in ("x", "y", "z")]
-        return nav + list(self.extras)
+        blocks = [b.name if b.size == 1 else f"{b.name}_{k}" for b in self.blocks for k in range(b.size)]
+        return nav + list(self.extras) + blocks
 
 
 # ------------------------------------------------------------------------------------- noise
@@ -344,6 +441,10 @@ def error_dynamics(layout: StateLayout, C_nb: np.ndarray, f_n: np.ndarray,
         F[kb, kd] = 1.0
         Qc[kb, kb] = clock.q_bias
         Qc[kd, kd] = clock.q_drift
+    for b in layout.blocks:
+        sl = layout.block(b.name)
+        F[sl, sl] = -b.decay_rate * np.eye(b.size)
+        Qc[sl, sl] = np.diag(b.psd)
     return F, Qc
 
 
@@ -533,7 +634,8 @@ class Estimates:
     Attributes
     ----------
     t : (M,) s;  p_n, v_n : (M, 3);  q_nb : (M, 4);  b_g, b_a : (M, 3);
-    clock : (M, 2) [bias m, drift m/s];  P : (M, n, n) error covariance.
+    clock : (M, 2) [bias m, drift m/s];  P : (M, n, n) error covariance;
+    blocks : (M, n_blocks) or None, the nominal Gauss–Markov states in layout order.
     """
 
     t: np.ndarray
@@ -544,6 +646,7 @@ class Estimates:
     b_a: np.ndarray
     clock: np.ndarray
     P: np.ndarray
+    blocks: np.ndarray | None = None  # (M, n_blocks) nominal Gauss–Markov states, when recorded
 
     @property
     def sigma(self) -> np.ndarray:
@@ -561,6 +664,7 @@ class _Snapshot(NamedTuple):
     P: np.ndarray
     counts: dict
     n_nis: int
+    xb: np.ndarray | None = None  # nominal Gauss–Markov blocks (None: the layout has none)
 
 
 def _check_spd(name: str, P, n: int) -> np.ndarray:
@@ -617,13 +721,17 @@ class ErrorStateEKF:
         Spacing of the snapshots used to re-propagate, s (default 0.25).
     engine : {"filterpy", "joseph"}
         Update engine: filterpy's ``ExtendedKalmanFilter.update`` or :func:`correct`.
+    blocks0 : mapping of str to array_like, optional
+        Initial nominal values of the layout's Gauss–Markov blocks (name → shape (size,));
+        missing blocks start at 0.
     """
 
     def __init__(self, state0: NavState, P0, t0: float, env: Environment, imu_noise: ImuNoise,
                  *, layout: StateLayout | None = None, clock_noise: ClockNoise | None = None,
                  models: Mapping[type, Callable] | None = None, ecef=None,
                  gate_prob: float = 0.999, cov_dt: float = 0.05, max_lag: float = 2.0,
-                 snapshot_dt: float = 0.25, engine: str = "filterpy") -> None:
+                 snapshot_dt: float = 0.25, engine: str = "filterpy",
+                 blocks0: Mapping[str, np.ndarray] | None = None) -> None:
         self.layout = layout if layout is not None else StateLayout()
         n = self.layout.dim
         if not isinstance(state0, NavState):
@@ -677,6 +785,26 @@ class ErrorStateEKF:
         self._thresholds: dict[int, float] = {}
         self.late_replayed = 0
         self.too_late: dict[str, int] = {}
+        # nominal values of the Gauss–Markov blocks, flat in layout order (None without blocks,
+        # so that a layout without them runs exactly the arithmetic it always did)
+        self._xb: np.ndarray | None = None
+        lay = self.layout
+        if lay.blocks:
+            self._xb = np.zeros(n - lay.blocks_start)
+            self._xb_rate = np.concatenate([np.full(b.size, b.decay_rate) for b in lay.blocks])
+            self._xb_var = np.concatenate([np.square(b.sigma) for b in lay.blocks])
+            self._gm_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+            self._Phi_full = np.zeros((n, n))
+            k0 = lay.blocks_start
+            self._diag_b = np.arange(k0, n) * (n + 1)  # flat indices of the blocks' diagonal
+            for name, val in dict(blocks0 or {}).items():
+                sl = lay.block(name)
+                v = np.asarray(val, dtype=float).reshape(-1)
+                if v.shape != (sl.stop - sl.start,) or not np.all(np.isfinite(v)):
+                    raise ValueError(f"blocks0: {name!r}: expected {sl.stop - sl.start} finite values, got {val!r}")
+                self._xb[sl.start - lay.blocks_start:sl.stop - lay.blocks_start] = v
+        elif blocks0:
+            raise ValueError(f"blocks0: the layout has no Gauss–Markov blocks (got {list(blocks0)})")
 
     # ---------------------------------------------------------------------------- IMU input
 
@@ -791,14 +919,50 @@ class ErrorStateEKF:
         self._cur, self._i, self._t = cur, i, cur[0]
 
     def _step_matrices(self, acc: list) -> tuple[np.ndarray, np.ndarray]:
+        """``Φ, Q_d`` of the navigation (+ clock) states over the accumulated interval (all the
+        states when the layout has no Gauss–Markov blocks)."""
         T = acc[0]
-        F = self._F0.copy()
+        k0 = self.layout.blocks_start
+        F = self._F0.copy() if self._xb is None else self._F0[:k0, :k0].copy()
         Cbar = np.array(acc[1:10]).reshape(3, 3) / T
         fx, fy, fz = acc[10] / T, acc[11] / T, acc[12] / T
         F[3:6, 6:9] = ((0.0, fz, -fy), (-fz, 0.0, fx), (fy, -fx, 0.0))  # −[f_n×]
         F[3:6, 12:15] = -Cbar
         F[6:9, 9:12] = -Cbar
-        return discretize(F, self._Qc, T)
+        return discretize(F, self._Qc if self._xb is None else self._Qc[:k0, :k0], T)
+
+    def _propagate_P(self, P: np.ndarray, acc: list) -> np.ndarray:
+        """``Φ P Φᵀ + Q_d`` over the accumulated interval (not symmetrised).
+
+        The Gauss–Markov blocks are decoupled from the navigation states in ``F``, so with them
+        ``Φ = diag(Φ_nav, e^{−T/τ})`` and their exact ``Q_d = σ²(1 − e^{−2T/τ})`` are applied by
+        blocks (the series of :func:`discretize` on the full matrix would cost ~(n/17)³ more
+        and be less exact for them).
+        """
+        Phi, Qd = self._step_matrices(acc)
+        if self._xb is None:
+            return Phi @ P @ Phi.T + Qd
+        k0 = self.layout.blocks_start
+        d, qb = self._gm_step(acc[0])
+        G = self._Phi_full  # block diagonal: [Φ_nav, 0; 0, diag(d)] (few numpy calls: this runs every step)
+        G[:k0, :k0] = Phi
+        G.flat[self._diag_b] = d
+        out = G @ P @ G.T
+        out[:k0, :k0] += Qd
+        out.flat[self._diag_b] += qb
+        return out
+
+    def _gm_step(self, T: float) -> tuple[np.ndarray, np.ndarray]:
+        """``e^{−T/τ}`` and ``σ²(1 − e^{−2T/τ})`` of every Gauss–Markov state, cached by ``T``
+        (almost every step is one ``cov_dt``)."""
+        c = self._gm_cache.get(T)
+        if c is None:
+            d = np.exp(-self._xb_rate * T)
+            c = (d, self._xb_var * (1.0 - d * d))
+            if len(self._gm_cache) > 256:
+                self._gm_cache.clear()
+            self._gm_cache[T] = c
+        return c
 
     def _flush(self) -> None:
         """Covariance step over the accumulated interval; no-op when nothing accumulated."""
@@ -806,10 +970,11 @@ class ErrorStateEKF:
         T = acc[0]
         if T <= 0.0:
             return
-        Phi, Qd = self._step_matrices(acc)
-        P = Phi @ self._ekf.P @ Phi.T + Qd
+        P = self._propagate_P(self._ekf.P, acc)
         self._ekf.P = 0.5 * (P + P.T)
         self._clock[0] += self._clock[1] * T
+        if self._xb is not None:  # the nominal follows the blocks' expectation
+            self._xb = self._xb * self._gm_step(T)[0]
         acc[:] = [0.0] * 13
         self._maybe_snapshot()
 
@@ -818,7 +983,8 @@ class ErrorStateEKF:
     def _take_snapshot(self) -> None:
         self._snaps.append(_Snapshot(
             self._t, self._x[:], self._bias, tuple(self._clock), self._cur, self._i,
-            self._ekf.P.copy(), {k: v[:] for k, v in self._counts.items()}, len(self._nis)))
+            self._ekf.P.copy(), {k: v[:] for k, v in self._counts.items()}, len(self._nis),
+            None if self._xb is None else self._xb.copy()))
         horizon = self._t - self._max_lag
         snaps = self._snaps
         while len(snaps) >= 2 and snaps[1].t <= horizon:
@@ -849,6 +1015,8 @@ class ErrorStateEKF:
         self._counts = {k: v[:] for k, v in snap.counts.items()}
         del self._nis[snap.n_nis:]
         self._acc = [0.0] * 13
+        if snap.xb is not None:
+            self._xb = snap.xb.copy()
 
     # ---------------------------------------------------------------------------- updates
 
@@ -875,7 +1043,8 @@ class ErrorStateEKF:
             raise ValueError(f"meas: no model registered for {type(meas).__name__}")
         layout = self.layout
         n = layout.dim
-        ctx = ModelContext(np.array(self._cur[1:4]), self._w_ie_n, self._ecef)
+        ctx = ModelContext(np.array(self._cur[1:4]), self._w_ie_n, self._ecef,
+                           None if self._xb is None else self._block_values())
         lin = model(self._nominal(), meas, layout, ctx)
         y = np.asarray(lin.y, dtype=float)
         m = y.shape[0]
@@ -923,6 +1092,8 @@ class ErrorStateEKF:
         if self.layout.has_clock:
             self._clock[0] += float(dx[self.layout.index("clock_bias")])
             self._clock[1] += float(dx[self.layout.index("clock_drift")])
+        if self._xb is not None:
+            self._xb = self._xb + np.asarray(dx[self.layout.blocks_start:], dtype=float)
         G = so3.right_jacobian(-np.asarray(dx[6:9], dtype=float))
         P = self._ekf.P
         P[6:9, :] = G @ P[6:9, :]
@@ -1050,8 +1221,7 @@ class ErrorStateEKF:
         P = self._ekf.P
         clock = list(self._clock)
         if acc[0] > 0.0:
-            Phi, Qd = self._step_matrices(acc)
-            P = Phi @ P @ Phi.T + Qd
+            P = self._propagate_P(P, acc)
             clock[0] += clock[1] * acc[0]
         state = NavState._trusted(x, self._bias, clock)
         return state, 0.5 * (P + P.T)
@@ -1065,6 +1235,18 @@ class ErrorStateEKF:
     def P(self) -> np.ndarray:
         """Error covariance at :attr:`t`, shape (n, n) (a copy)."""
         return self.estimate_at(self._t)[1]
+
+    def _block_values(self) -> dict[str, np.ndarray]:
+        lay, xb, k0 = self.layout, self._xb, self.layout.blocks_start
+        return {b.name: xb[lay.block(b.name).start - k0:lay.block(b.name).stop - k0] for b in lay.blocks}
+
+    @property
+    def blocks(self) -> dict[str, np.ndarray]:
+        """Nominal values of the Gauss–Markov blocks at :attr:`t` (name → shape (size,), copies);
+        empty without blocks."""
+        if self._xb is None:
+            return {}
+        return {k: v.copy() for k, v in self._block_values().items()}
 
     @property
     def counts(self) -> dict[str, dict[str, int]]:

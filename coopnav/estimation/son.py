@@ -1,9 +1,11 @@
 """Architecture 2 — the father/son EKF: a son in a GNSS-challenged canyon navigates with its IMU,
 the father's broadcast position + the son→father camera LOS, a few pseudoranges and a barometer.
 
-The son runs the shared error-state EKF of :mod:`filters.errorstate` with the 17-state layout
-``StateLayout.with_clock()`` (δp, δv, δθ in NED, gyro and accelerometer biases, receiver clock
-bias and drift) and these measurements, each χ²-gated with counted rejections
+The son runs the shared error-state EKF of :mod:`filters.errorstate` with the layout
+``StateLayout.with_clock(blocks)`` (δp, δv, δθ in NED, gyro and accelerometer biases, receiver
+clock bias and drift, then the Gauss–Markov blocks of the near-constant errors: the father's
+broadcast bias, the baro and magnetometer biases, the common iono/tropo model residuals and one
+range bias per tracked satellite) and these measurements, each χ²-gated with counted rejections
 (``docs/son.md`` describes the models and gives the measured figures):
 
 - **Pseudoranges** (:func:`build_pseudoranges`, model :func:`filters.models.pseudorange.
@@ -18,7 +20,8 @@ bias and drift) and these measurements, each χ²-gated with counted rejections
   The satellite position is at
   transmit time in the ECEF frame of that time; the model applies the Earth-rotation (Sagnac)
   correction (``tests/coopnav/test_estimation_son.py`` checks that the residuals at the true
-  position and clock are at the level of the simulator's errors).
+  position and clock are at the level of the simulator's errors). The **Doppler** of the same
+  satellites (:mod:`filters.models.doppler`) measures the son's velocity along them.
 - **Son→father LOS** (:func:`build_father_los`, model :func:`filters.models.los.father_los`):
   the camera LOS of a frame against the father's broadcast position *at the frame's exposure
   time*. Broadcasts are referenced by their **validity** time ``valid_t_ns`` (never by their
@@ -43,12 +46,18 @@ bias and drift) and these measurements, each χ²-gated with counted rejections
 
 Correlated errors. The errors that dominate are nearly constant over a flight: satellite
 orbit/clock and the residual of the broadcast ionosphere model in the pseudoranges, the father's
-own GNSS error in its broadcast, the barometer's offset. A filter that takes them as white
-averages them away and reports a σ far below the true error. Every such term enters ``R``
+own GNSS error in its broadcast, the barometer's offset, the magnetic disturbance. A filter that
+takes them as white averages them away and reports a σ far below the true error. They are
+**states** (:class:`filters.errorstate.GaussMarkovBlock`; switches ``los.bias_state``,
+``baro.bias_state``, ``pr.bias_states``, ``mag_bias_state``), so that the LOS keeps the
+relative information of the father's motion (only the father's fast receiver noise is in its
+``R``); the father's bias starts correlated with the son's common iono state through the
+father's own geometry (:func:`father_iono_gain`). With a switch off, the term enters ``R``
 multiplied by :func:`memory_inflation` — the correlation-time inflation of
 :func:`coopnav.estimation.common.correlation_inflation` capped at the filter's memory
 ``memory_s`` (the number of samples it effectively averages): averaging ``N`` samples of
-variance ``N σ_b²`` gives back ``σ_b²``, the variance of a bias.
+variance ``N σ_b²`` gives back ``σ_b²``, the variance of a bias. The fast correlated errors
+(multipath, the camera mount) keep that inflation.
 
 Initialisation (:func:`initial_son_state`). From the first GNSS fix if the son has one within
 ``fix_wait_s`` of the start; otherwise (the canyon's usual case: its first fix may come
@@ -105,6 +114,8 @@ __all__ = [
     "build_father_los",
     "build_baro",
     "initial_son_state",
+    "father_iono_gain",
+    "baro_bias_model",
     "SonRun",
     "run_son",
     "full_sky_flight",
@@ -173,6 +184,12 @@ def parse_config(name: str) -> dict:
 
 
 #: configuration name → its switches (:func:`parse_config`), the rows of ``coopnav compare``
+#: :meth:`SonConfig.from_name` overrides that give the filter of the first design (and of the
+#: factor graph, :func:`coopnav.estimation.graph.run_son`): near-constant errors as
+#: memory-inflated noise, no Doppler, no Gauss–Markov bias states (docs/son.md).
+LEGACY: dict = {"los_bias_state": False, "baro_bias_state": False, "pr_bias_states": False, "pr_doppler": False,
+                "mag_bias_state": False, "pr_iono_frac": 0.5}
+
 CONFIGS: dict[str, dict] = {
     name: parse_config(name)
     for name in ("ins", *(f"ins+pr{k}" for k in range(5)), *(f"ins+los+pr{k}" for k in range(5)), "gnss-ins")
@@ -252,7 +269,8 @@ class PrConfig:
         Broadcast orbit + clock range error, m (GPS: 0.5–0.7 m RMS).
     iono_frac : float
         Residual of the Klobuchar model, as a fraction of the modelled delay (its design figure:
-        ~50 % RMS).
+        ~50 % RMS of the true delay, i.e. ~70 % of the modelled one — the single-point
+        solver's ``iono_fraction``).
     tropo_frac : float
         Residual of the troposphere model, fraction of the modelled delay.
     memory_s : float
@@ -263,6 +281,33 @@ class PrConfig:
         How the K are chosen (see the module docstring).
     select_prior_pos_m, select_prior_clock_m : float
         The weak prior of the geometry criterion, m.
+    bias_states : bool
+        The near-constant errors (SISRE, iono and tropo residuals) of every satellite the son
+        tracks are Gauss–Markov states of the filter (one per satellite, σ the satellite's
+        largest such error over the flight, ``bias_tau_s``), not memory-inflated noise
+        (:func:`run_son`; the builder then leaves them out of σ).
+    bias_tau_s : float
+        Their correlation time, s (the simulator's orbit/clock errors vary over 1–4 h, the
+        iono field over ~1 h; the geometry of one satellite changes slowly).
+    common_atmosphere : bool
+        With ``bias_states``: the iono and tropo model residuals are two states common to all
+        satellites (relative errors ``iono_frac``, ``tropo_frac`` of the model delays,
+        :data:`filters.models.pseudorange.IONO_SCALE`), the per-satellite states keep SISRE
+        and ``iono_indep_frac`` of the iono delay (the residual's spatial variation between
+        pierce points). Off: all three in the per-satellite states, as if independent.
+    iono_indep_frac : float
+        Satellite-specific part of the iono residual, fraction of the model delay (the
+        simulator's iono field varies by ~20 % × 1.7 between pierce points hundreds of km
+        apart; 0.45 also covers the obliquity mismatch between the true and model delays).
+    doppler : bool
+        Also use the Doppler (pseudorange rate, :mod:`filters.models.doppler`) of the same
+        satellites: it measures the son's velocity along them.
+    doppler_sigma_45_mps : float
+        Pseudorange-rate noise at 45 dB-Hz, m/s, scaled by ``10^((45 − C/N0)/20)`` (the
+        receiver's FLL; 0.03 m/s is the solver's and the LEA-6 class figure).
+    doppler_floor_mps : float
+        Added in quadrature, m/s: carrier multipath rate, broadcast clock-drift error, the
+        neglected earth-rate lever-arm term.
     """
 
     max_pr: int | None = None
@@ -270,15 +315,24 @@ class PrConfig:
     multipath_zenith_m: float = 0.4
     multipath_tau_s: float = 15.0
     sisre_m: float = 0.6
-    iono_frac: float = 0.5
+    iono_frac: float = 0.7
     tropo_frac: float = 0.1
     memory_s: float = 20.0
     min_elevation_deg: float = 5.0
     select: str = "geometry"
     select_prior_pos_m: float = 10.0
     select_prior_clock_m: float = 3.0
+    bias_states: bool = True
+    bias_tau_s: float = 1800.0
+    common_atmosphere: bool = True
+    iono_indep_frac: float = 0.45
+    doppler: bool = True
+    doppler_sigma_45_mps: float = 0.03
+    doppler_floor_mps: float = 0.02
 
     def __post_init__(self) -> None:
+        _check_pos(self, ("bias_tau_s", "doppler_sigma_45_mps", "doppler_floor_mps"))
+        _check_nonneg(self, ("iono_indep_frac",))
         if self.max_pr is not None and (isinstance(self.max_pr, bool) or not isinstance(self.max_pr, int)
                                         or self.max_pr < 0):
             raise ValueError(f"max_pseudoranges: must be an integer >= 0 or None (all), got {self.max_pr!r}")
@@ -313,7 +367,10 @@ class FatherLosConfig:
     time_sigma_s : float
         1σ of the frame stamp's error after the nominal offset, s.
     max_interp_gap_s : float
-        Longest gap between two broadcasts interpolated across, s.
+        Longest gap between two broadcasts interpolated across, s (5.5: four lost 1-Hz
+        messages; the cubic's error bound ``a h²/16`` is then 0.95 m at 0.5 m/s², in ``R``).
+        With 30 % drop-outs, gaps of 2–4 s are frequent and every bridged one keeps a LOS in
+        the first minute, while the heading converges.
     max_extrap_s : float
         Longest extrapolation from the nearest broadcast, s.
     father_vel_sigma : float
@@ -327,6 +384,34 @@ class FatherLosConfig:
         flight; GNSS errors vary over hours).
     memory_s : float
         The filter's memory for that error, s.
+    bias_state : bool
+        The father's broadcast position error is split into a slow part, three Gauss–Markov
+        states of the son's filter (NED, σ = the broadcast σ, ``bias_tau_s``), and a fast part
+        (the father's receiver code noise and multipath, ``fast_fraction`` of the broadcast σ),
+        white in ``R``. Off: the whole broadcast covariance, memory-inflated, goes into ``R``.
+    bias_tau_s : float
+        Correlation time of the slow part, s.
+    fast_fraction : float
+        σ of the fast part as a fraction of the broadcast σ (the solver's error model: code
+        noise ~0.26 m + multipath 0.2 m/sin el per satellite against SISRE 0.7 m + 70 % of
+        the Klobuchar delay; measured on the simulator: 0.35–0.45).
+    fast_inflation : float
+        Variance factor on the fast part for its multipath share (τ 15 s, correlated over a
+        few frames).
+    iono_coupling : bool
+        With the son's common iono state (``PrConfig.common_atmosphere``): the father's fix
+        carries the same broadcast-iono residual ``k_iono``, through its own geometry — its
+        slow error is ``g_f k_iono + b_f'`` with ``g_f`` the father's weighted least-squares
+        response to ``k_iono × iono_model`` on every satellite it tracks (:func:`father_iono_gain`;
+        the satellites' elevations, azimuths and Klobuchar delays at the father, which the son
+        can compute from the broadcast ephemerides: read from ``<father>/gnss0/raw.csv``,
+        never its measurements). The filter starts with that cross-covariance.
+    bias_sigma_scale : float
+        The slow part's σ over the broadcast σ: the father's receiver reports the σ of its
+        solver's error model, which its actual error exceeds on some flights (measured on the
+        simulator over 8 tuning flights: RMS error / reported σ up to 2.0 on one axis; the
+        broadcast-iono residual has the same sign on every satellite, which the solver's
+        partly correlated model does not fully capture).
     """
 
     source: str = "truth"
@@ -335,15 +420,22 @@ class FatherLosConfig:
     min_visible_fraction: float = 0.95
     mount_sigma_deg: float = 0.02
     time_sigma_s: float = 1.2e-3
-    max_interp_gap_s: float = 3.5
-    max_extrap_s: float = 1.5
+    max_interp_gap_s: float = 5.5
+    max_extrap_s: float = 2.5
     father_vel_sigma: float = 0.2
     father_accel_sigma: float = 0.5
     father_tilt_sigma_deg: float = 5.0
     father_tau_s: float | None = None
     memory_s: float = 20.0
+    bias_state: bool = True
+    bias_tau_s: float = 600.0
+    fast_fraction: float = 0.4
+    fast_inflation: float = 2.0
+    bias_sigma_scale: float = 1.5
+    iono_coupling: bool = True
 
     def __post_init__(self) -> None:
+        _check_pos(self, ("bias_tau_s", "fast_fraction", "fast_inflation", "bias_sigma_scale"))
         if self.source not in ("truth", "vision", "none"):
             raise ValueError(f"los: expected 'truth', 'vision' or 'none', got {self.source!r}")
         _check_pos(self, ("pixel_sigma_px", "max_interp_gap_s", "father_vel_sigma"))
@@ -371,6 +463,9 @@ class BaroConfig:
         constant.
     memory_s : float
         The filter's memory for the bias, s.
+    bias_state : bool
+        The bias is a Gauss–Markov state of the filter (σ ``bias_sigma_m``, τ ``bias_tau_s``,
+        a constant without one) instead of memory-inflated noise.
     """
 
     rate_hz: float = 1.0
@@ -378,6 +473,7 @@ class BaroConfig:
     bias_sigma_m: float | None = None
     bias_tau_s: float | None = None
     memory_s: float = 20.0
+    bias_state: bool = True
 
     def __post_init__(self) -> None:
         _check_pos(self, ("rate_hz",))
@@ -462,7 +558,13 @@ class SonConfig:
     mag : MagConfig
         Magnetometer heading (6° disturbance, τ 60 s: the canyon's walls and the motors).
     mag_memory_s : float
-        The filter's memory for the magnetometer disturbance, s (:func:`_memory_capped_mag`).
+        The filter's memory for the magnetometer disturbance, s (:func:`_memory_capped_mag`),
+        when it is not a state.
+    mag_bias_state : bool
+        The magnetic heading disturbance is a Gauss–Markov state (σ ``mag.disturbance_sigma_deg``,
+        τ ``mag.disturbance_tau_s``); the measurements then carry only the sensor noise. A
+        memory-inflated white model trusts the long-term mean of a 6°, τ 60 s disturbance to
+        ~1.5° over 5 min where its actual mean error is ~4°.
     init : SonInitConfig
     clock_h0, clock_h_minus2 : float
         Allan-variance coefficients of the receiver oscillator (typical TCXO).
@@ -496,13 +598,14 @@ class SonConfig:
     baro: BaroConfig = field(default_factory=BaroConfig)
     mag: MagConfig = field(default_factory=lambda: MagConfig(disturbance_sigma_deg=6.0))
     mag_memory_s: float = 20.0
+    mag_bias_state: bool = True
     init: SonInitConfig = field(default_factory=SonInitConfig)
     clock_h0: float = 2.0e-19
     clock_h_minus2: float = 2.0e-20
     gate_prob: float = 0.999
     engine: str = "filterpy"
     cov_dt: float = 0.05
-    max_lag: float = 5.0
+    max_lag: float = 7.0
     output_rate_hz: float = 10.0
     converge_s: float = 0.0
     recover_after: int = 5
@@ -530,6 +633,18 @@ class SonConfig:
     def full_sky(self) -> bool:
         """Whether the configuration runs on the full-sky twin of the flight (``gnss-ins``)."""
         return self.name == "gnss-ins"
+
+    def replace_flat(self, **overrides) -> SonConfig:
+        """This configuration with overrides named as in :meth:`from_name` (``pr_doppler`` …)."""
+        top: dict = {}
+        sub: dict[str, dict] = {"los": {}, "pr": {}, "baro": {}, "init": {}}
+        for k, v in overrides.items():
+            p = next((p for p in sub if k.startswith(p + "_")), None)
+            if p is None:
+                top[k] = v
+            else:
+                sub[p][k[len(p) + 1:]] = v
+        return replace(self, **top, **{p: replace(getattr(self, p), **kv) for p, kv in sub.items() if kv})
 
     @classmethod
     def from_name(cls, name: str, **overrides) -> SonConfig:
@@ -686,6 +801,44 @@ def father_position_at(fb: FatherBroadcasts, t: float, cfg: FatherLosConfig = Fa
     return p, R, float(fb.t_arrival[j]), "extrap"
 
 
+def father_iono_gain(flight, father: str, t: float, pr: PrConfig) -> np.ndarray | None:
+    """Position error of the father's single-point fix per unit relative iono error, NED, m.
+
+    ``g_f = [I₃ 0] (Aᵀ W A)⁻¹ Aᵀ W d`` at the father's epoch nearest to ``t``: rows
+    ``A_i = [−u_i, 1]`` (``u_i`` the unit vector to satellite i in NED, from its elevation and
+    azimuth), weights ``W = 1/σ_i²`` of the son's own pseudorange error model (white +
+    multipath + near-constant, the father's receiver weighs its satellites the same way), and
+    ``d_i`` the broadcast (Klobuchar) delay: a fix computed from ranges that are all too long by
+    ``k·d_i`` is off by ``k·g_f``. Only the geometry of ``<father>/gnss0/raw.csv`` is used.
+
+    Returns None without a father raw.csv or with fewer than 4 satellites at that epoch.
+    """
+    if "gnss0" not in flight.vehicle(father).sensors or not (flight.root / father / "gnss0" / "raw.csv").is_file():
+        return None
+    raw = flight.table(father, "gnss0/raw")
+    t_ns = np.asarray(raw["t_ns"], dtype=np.int64)
+    if t_ns.size == 0:
+        return None
+    te = t_ns[int(np.argmin(np.abs(t_ns * 1e-9 - t)))]
+    rows = np.flatnonzero(t_ns == te)
+    el = np.asarray(raw["elevation"], dtype=float)[rows]
+    az = np.asarray(raw["azimuth"], dtype=float)[rows]
+    iono = np.asarray(raw["iono_model"], dtype=float)[rows]
+    tropo = np.asarray(raw["tropo_model"], dtype=float)[rows]
+    ok = el >= math.radians(pr.min_elevation_deg)
+    if int(np.sum(ok)) < 4:
+        return None
+    el, az, iono, tropo = el[ok], az[ok], iono[ok], tropo[ok]
+    se = np.maximum(np.sin(el), 0.05)
+    var = (0.3 / se) ** 2 + (pr.multipath_zenith_m / se) ** 2 + pr.sisre_m**2 + (pr.iono_frac * iono) ** 2 \
+        + (pr.tropo_frac * tropo) ** 2
+    u = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
+    A = np.column_stack([-u, np.ones(el.size)])
+    W = 1.0 / var
+    N = A.T @ (A * W[:, None])
+    return np.linalg.solve(N, A.T @ (W * iono))[:3]
+
+
 # ------------------------------------------------------------------------------ pseudoranges
 
 
@@ -702,12 +855,19 @@ class PrBuild:
         Histogram ``{number used in an epoch: epochs}``.
     replaced_by_fix : int
         Epochs whose pseudoranges gave way to the fix (``use_fix``).
+    bias_sigma_m : dict
+        ``sv_id → σ`` of the satellite's near-constant error (SISRE, iono and tropo residuals),
+        its largest over the flight (rows used), m: the σ of its bias state.
+    rates : list of filters.models.doppler.PseudorangeRate
+        The Doppler of the same satellites (``cfg.doppler``).
     """
 
     measurements: list
     available: int
     per_epoch: dict
     replaced_by_fix: int = 0
+    bias_sigma_m: dict = field(default_factory=dict)
+    rates: list = field(default_factory=list)
 
 
 def _raw_table(flight, vehicle: str):
@@ -740,7 +900,8 @@ def _best_geometry(rows: list, k: int, el, az, sig, cfg: PrConfig) -> list:
     return best
 
 
-def build_pseudoranges(flight, vehicle: str, cfg: PrConfig, *, skip_epochs_ns=None) -> PrBuild:
+def build_pseudoranges(flight, vehicle: str, cfg: PrConfig, *, skip_epochs_ns=None,
+                       bias_states: bool = False) -> PrBuild:
     """Pseudorange measurements of ``gnss0/raw.csv``, at most ``cfg.max_pr`` per epoch.
 
     Parameters
@@ -750,6 +911,11 @@ def build_pseudoranges(flight, vehicle: str, cfg: PrConfig, *, skip_epochs_ns=No
     cfg : PrConfig
     skip_epochs_ns : array_like of int64, optional
         Epochs whose pseudoranges are not used (replaced by the fix).
+    bias_states : bool
+        The filter carries each satellite's near-constant error as a state
+        (``cfg.bias_states`` in :func:`run_son`): σ then holds only the noise and multipath;
+        otherwise the near-constant errors are in σ, memory-inflated. The selection of K uses
+        the full σ either way.
 
     Returns
     -------
@@ -774,11 +940,30 @@ def build_pseudoranges(flight, vehicle: str, cfg: PrConfig, *, skip_epochs_ns=No
     ok = el >= math.radians(cfg.min_elevation_deg)
     skip = set(int(t) for t in (skip_epochs_ns if skip_epochs_ns is not None else ()))
     se = np.maximum(np.sin(el), 0.05)
-    var = ((s0 / se) ** 2 + k_mp * (cfg.multipath_zenith_m / se) ** 2
-           + k_b * (cfg.sisre_m**2 + (cfg.iono_frac * raw["iono_model"]) ** 2
-                    + (cfg.tropo_frac * raw["tropo_model"]) ** 2))
-    sig = np.sqrt(var)
+    var_fast = (s0 / se) ** 2 + k_mp * (cfg.multipath_zenith_m / se) ** 2
+    var_bias = (cfg.sisre_m**2 + (cfg.iono_frac * raw["iono_model"]) ** 2
+                + (cfg.tropo_frac * raw["tropo_model"]) ** 2)
+    # σ of the per-satellite states: without the common atmosphere states, all of it
+    var_sat = (cfg.sisre_m**2 + (cfg.iono_indep_frac * raw["iono_model"]) ** 2
+               if cfg.common_atmosphere else var_bias)
+    sig = np.sqrt(var_fast + k_b * var_bias)  # the selection's weights
+    sig_meas = np.sqrt(var_fast) if bias_states else sig
     meas, hist, replaced = [], {}, 0
+    bias_sigma: dict = {}
+    rates = []
+    if cfg.doppler:
+        from filters.models.doppler import LAMBDA_L1, PseudorangeRate
+
+        dop = np.asarray(raw["doppler"], dtype=float)
+        sig_r = np.hypot(cfg.doppler_sigma_45_mps * 10.0 ** ((45.0 - np.asarray(raw["cn0"], dtype=float)) / 20.0),
+                         cfg.doppler_floor_mps)
+        # the broadcast satellite clock's rate, from its offsets at the satellite's epochs
+        clk_rate = np.zeros(t_ns.size)
+        sv_all = np.asarray(raw["sv_id"]).astype(str)
+        for sv in np.unique(sv_all):
+            ii = np.flatnonzero(sv_all == sv)
+            if ii.size >= 2:
+                clk_rate[ii] = np.gradient(np.asarray(raw["sat_clock"][ii], dtype=float), t_ns[ii] * 1e-9)
     bounds = np.flatnonzero(np.r_[True, t_ns[1:] != t_ns[:-1], True])
     for a, b in zip(bounds[:-1], bounds[1:]):
         rows = [i for i in range(a, b) if ok[i]]
@@ -794,12 +979,21 @@ def build_pseudoranges(flight, vehicle: str, cfg: PrConfig, *, skip_epochs_ns=No
                 rows = _best_geometry(rows, cfg.max_pr, el, raw["azimuth"], sig, cfg)
         hist[len(rows)] = hist.get(len(rows), 0) + 1
         for i in rows:
+            sv = str(raw["sv_id"][i])
+            bias_sigma[sv] = max(bias_sigma.get(sv, 0.0), math.sqrt(float(var_sat[i])))
             meas.append(Pseudorange(
                 t=float(t_ns[i] * 1e-9), sv_id=str(raw["sv_id"][i]), rho_m=float(raw["pseudorange"][i]),
                 sat_p_e=(float(raw["sat_x"][i]), float(raw["sat_y"][i]), float(raw["sat_z"][i])),
                 sat_clock_m=float(raw["sat_clock"][i]), iono_m=float(raw["iono_model"][i]),
-                tropo_m=float(raw["tropo_model"][i]), sigma_m=float(sig[i]), lever_arm_b=lever))
-    return PrBuild(meas, int(np.sum(ok)), dict(sorted(hist.items())), replaced)
+                tropo_m=float(raw["tropo_model"][i]), sigma_m=float(sig_meas[i]), lever_arm_b=lever))
+            if cfg.doppler and math.isfinite(dop[i]):
+                rates.append(PseudorangeRate(
+                    t=float(t_ns[i] * 1e-9), sv_id=sv, rate_mps=float(-LAMBDA_L1 * dop[i]),
+                    sat_p_e=(float(raw["sat_x"][i]), float(raw["sat_y"][i]), float(raw["sat_z"][i])),
+                    sat_v_e=(float(raw["sat_vx"][i]), float(raw["sat_vy"][i]), float(raw["sat_vz"][i])),
+                    sat_clock_rate_mps=float(clk_rate[i]), sigma_mps=float(sig_r[i]), lever_arm_b=lever))
+    return PrBuild(meas, int(np.sum(ok)), dict(sorted(hist.items())), replaced, dict(sorted(bias_sigma.items())),
+                   rates)
 
 
 # -------------------------------------------------------------------------------- father LOS
@@ -825,7 +1019,7 @@ class LosBuild:
 
 
 def build_father_los(flight, son: str, father: str, imu, cfg: FatherLosConfig, *, tracks=None,
-                     broadcasts: FatherBroadcasts | None = None) -> LosBuild:
+                     broadcasts: FatherBroadcasts | None = None, bias_state: bool = False) -> LosBuild:
     """Every son→father LOS measurement of the flight.
 
     Parameters
@@ -839,6 +1033,11 @@ def build_father_los(flight, son: str, father: str, imu, cfg: FatherLosConfig, *
         Parsed ``track.csv`` (vision source; read when not given).
     broadcasts : FatherBroadcasts, optional
         Read when not given.
+    bias_state : bool
+        The filter carries the slow part of the father's broadcast error as states
+        (``cfg.bias_state`` in :func:`run_son`): ``R_father`` is then only the fast part,
+        ``fast_fraction²·fast_inflation`` × the broadcast covariance, not memory-inflated;
+        otherwise the whole broadcast covariance, memory-inflated.
 
     Returns
     -------
@@ -866,6 +1065,9 @@ def build_father_los(flight, son: str, father: str, imu, cfg: FatherLosConfig, *
     k_mount = memory_inflation(1.0 / rate, None, cfg.memory_s)
     R_mount = math.radians(cfg.mount_sigma_deg) ** 2 * k_mount * np.eye(2)
     k_f = memory_inflation(1.0 / rate, cfg.father_tau_s, cfg.memory_s)
+    if bias_state:
+        k_f = 1.0
+        fb = replace(fb, cov=fb.cov * (cfg.fast_fraction**2 * cfg.fast_inflation))
     rng = np.random.default_rng(cfg.seed)
     t_ns, _uv, los, cov3 = los_observations(flight, son, father, cfg, camera, rng, tracks)
     meas, arrival = [], []
@@ -895,7 +1097,17 @@ def build_father_los(flight, son: str, father: str, imu, cfg: FatherLosConfig, *
 # ------------------------------------------------------------------------------------ baro
 
 
-def build_baro(flight, vehicle: str, cfg: BaroConfig) -> list:
+def baro_bias_model(flight, vehicle: str, cfg: BaroConfig) -> tuple[float, float | None]:
+    """σ (m) and correlation time (s, None = constant) of the barometer's bias: the
+    configuration's, else ``altitude_bias_sigma`` / ``altitude_bias_tau_s`` of ``baro0/sensor.yaml``
+    (3 m, constant when absent)."""
+    y = flight.sensor_yaml(vehicle, "baro0")
+    sb = cfg.bias_sigma_m if cfg.bias_sigma_m is not None else float(y.get("altitude_bias_sigma", 3.0))
+    tau = cfg.bias_tau_s if cfg.bias_tau_s is not None else y.get("altitude_bias_tau_s")
+    return float(sb), (None if tau is None or float(tau) <= 0.0 else float(tau))
+
+
+def build_baro(flight, vehicle: str, cfg: BaroConfig, *, bias_state: bool = False) -> list:
     """Barometric altitude measurements, one per ``1/rate_hz`` window (mean of its samples).
 
     The datum is the origin's ellipsoidal height: the baro's offset from it (geoid, weather)
@@ -906,6 +1118,9 @@ def build_baro(flight, vehicle: str, cfg: BaroConfig) -> list:
     flight : coopnav.io.Flight
     vehicle : str
     cfg : BaroConfig
+    bias_state : bool
+        The filter carries the bias as a state (``cfg.bias_state`` in :func:`run_son`): σ is
+        then the white noise only.
 
     Returns
     -------
@@ -932,7 +1147,7 @@ def build_baro(flight, vehicle: str, cfg: BaroConfig) -> list:
     out = []
     for a, b in zip(bounds[:-1], bounds[1:]):
         n = b - a
-        sig = math.sqrt(sw * sw / n + k * sb * sb)
+        sig = math.sqrt(sw * sw / n + (0.0 if bias_state else k * sb * sb))
         if not sig > 0.0:
             raise ValueError(f"{vehicle}/baro0/sensor.yaml: altitude noise and bias are both 0")
         out.append(BaroAltitude(t=float(t[a:b].mean()), h=float(h[a:b].mean()), sigma=sig, offset=offset))
@@ -982,7 +1197,7 @@ def _clock_from_raw(flight, son: str, p_ant_n: np.ndarray, t0: float, v_n: np.nd
 
 
 def initial_son_state(flight, son: str, imu, ahrs, baro: list, los: LosBuild, cfg: SonInitConfig, layout, ecef,
-                      *, fixes=None):
+                      *, fixes=None, father_bias_cov=None, baro_bias_var: float | None = None):
     """Initial nominal state and covariance of the son (see the module docstring).
 
     Parameters
@@ -1002,11 +1217,21 @@ def initial_son_state(flight, son: str, imu, ahrs, baro: list, los: LosBuild, cf
     ecef : filters.models.pseudorange.EcefOrigin
     fixes : GnssFixes, optional
         Read when not given.
+    father_bias_cov : ndarray (3, 3), optional
+        Covariance of the slow part of the father's broadcast error when it is a state
+        (block ``father_bias``; the LOS measurements' ``R_father`` then holds only the fast
+        part): father mode adds it to the father's uncertainty and sets the son position ↔
+        bias cross-covariance (the son starts where the biased father puts it).
+    baro_bias_var : float, optional
+        Variance of the barometer bias when it is a state (block ``baro_bias``), m²: the same
+        for the height.
 
     Returns
     -------
     state0 : NavState
-    P0 : ndarray (17, 17)
+    P0 : ndarray (n, n)
+        In ``layout`` order; the Gauss–Markov blocks are zero except the father-mode
+        cross-covariances above (the caller fills their diagonal blocks).
     t0 : float
         s.
     info : dict
@@ -1030,9 +1255,14 @@ def initial_son_state(flight, son: str, imu, ahrs, baro: list, los: LosBuild, cf
     kb, kd = layout.index("clock_bias"), layout.index("clock_drift")
     info: dict = {"mode": mode}
     if mode == "fix":
-        state0, P0, t0 = cm.initial_state(imu, fixes, ahrs, cfg.ahrs, layout,
-                                          extra_sigma={"clock_bias": 1.0, "clock_drift": 1.0})
-        P0 = P0.copy()
+        from filters.errorstate import StateLayout
+
+        # the navigation + clock states from the fix; Gauss–Markov blocks (after them) stay 0
+        base = StateLayout(layout.extras)
+        state0, P_nav, t0 = cm.initial_state(imu, fixes, ahrs, cfg.ahrs, base,
+                                             extra_sigma={"clock_bias": 1.0, "clock_drift": 1.0})
+        P0 = np.zeros((layout.dim, layout.dim))
+        P0[:base.dim, :base.dim] = P_nav
         p_ant = state0.p_n + state0.C_nb @ fixes.lever_arm_b
         sig_p = float(np.linalg.norm(np.sqrt(np.diag(P0)[layout.p])))
     elif mode == "father":
@@ -1092,8 +1322,8 @@ def initial_son_state(flight, son: str, imu, ahrs, baro: list, los: LosBuild, cf
             e[i] = 1e-6 if i >= 3 else 1e-3
             J[:, i] = (solve(x0 + e) - solve(x0 - e)) / (2 * e[i])
         Sx = np.zeros((9, 9))
-        Sx[0:3, 0:3] = m.R_father
-        Sx[3, 3] = b.sigma**2
+        Sx[0:3, 0:3] = m.R_father + (0.0 if father_bias_cov is None else father_bias_cov)
+        Sx[3, 3] = b.sigma**2 + (0.0 if baro_bias_var is None else baro_bias_var)
         Sx[4:7, 4:7] = np.diag([sig_tilt**2, sig_tilt**2, sig_yaw**2])
         Sx[7:9, 7:9] = m.R_los
         t0 = float(m.t)
@@ -1106,6 +1336,17 @@ def initial_son_state(flight, son: str, imu, ahrs, baro: list, los: LosBuild, cf
         P0[layout.v, layout.v] = cfg.vel_sigma_mps**2 * np.eye(3)
         P0[layout.bg, layout.bg] = imu.gyro_bias_sigma**2 * np.eye(3)
         P0[layout.ba, layout.ba] = imu.accel_bias_sigma**2 * np.eye(3)
+        # the broadcast is p_father + b_f and the baro reads −p_d + b: x[0:3] = −b_f, x[3] = −b
+        if father_bias_cov is not None and layout.has_block("father_bias"):
+            fb = layout.block("father_bias")
+            P0[layout.p, fb] = -J[:, 0:3] @ father_bias_cov
+            P0[fb, layout.p] = P0[layout.p, fb].T
+            P0[fb, fb] = father_bias_cov
+        if baro_bias_var is not None and layout.has_block("baro_bias"):
+            kb_ = layout.block("baro_bias")
+            P0[layout.p, kb_] = -J[:, 3:4] * baro_bias_var
+            P0[kb_, layout.p] = P0[layout.p, kb_].T
+            P0[kb_, kb_] = baro_bias_var
         # a tiny floor keeps the Cholesky check happy where J is rank-deficient (none expected)
         P0 = 0.5 * (P0 + P0.T) + 1e-12 * np.eye(layout.dim)
         lever = np.zeros(3)
@@ -1325,6 +1566,8 @@ def _run_filter(ekf, new_filter, t_out, meas, arrival, t_last: float, config: So
     out = {k: np.empty((M, d)) for k, d in (("p_n", 3), ("v_n", 3), ("q_nb", 4), ("b_g", 3), ("b_a", 3),
                                              ("clock", 2))}
     Ps = np.empty((M, n, n))
+    nb = n - layout.blocks_start
+    xb = np.empty((M, nb)) if nb else None
     streak, j = 0, 0
     for k_out, to in enumerate(t_out):
         while j < order.size and arrival[order[j]] <= to:
@@ -1351,16 +1594,18 @@ def _run_filter(ekf, new_filter, t_out, meas, arrival, t_last: float, config: So
                 P[layout.att.stop - 1, layout.att.stop - 1] += math.radians(config.recover_yaw_sigma_deg) ** 2
                 merge(ekf)
                 book["recoveries"].append(float(ekf.t))
-                ekf = new_filter(st, P, ekf.t)
+                ekf = new_filter(st, P, ekf.t, ekf.blocks or None)
                 streak = 0
         st, P = ekf.estimate_at(to)
         out["p_n"][k_out], out["v_n"][k_out], out["q_nb"][k_out] = st.p_n, st.v_n, st.q_nb
         out["b_g"][k_out], out["b_a"][k_out] = st.b_g, st.b_a
         out["clock"][k_out] = (st.clock_bias_m, st.clock_drift_mps)
         Ps[k_out] = P
+        if xb is not None:
+            xb[k_out] = np.concatenate(list(ekf.blocks.values()))
     merge(ekf)
     book["counts"] = dict(sorted(book["counts"].items()))
-    return Estimates(t=np.asarray(t_out, dtype=float).copy(), P=Ps, **out), ekf, book
+    return Estimates(t=np.asarray(t_out, dtype=float).copy(), P=Ps, blocks=xb, **out), ekf, book
 
 
 def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonRun:
@@ -1381,8 +1626,12 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
     """
     from coopnav.estimation import common as cm
     from coopnav.io import Flight
-    from filters.errorstate import ClockNoise, ErrorStateEKF, StateLayout
+    from filters.errorstate import ClockNoise, ErrorStateEKF, GaussMarkovBlock, StateLayout
     from filters.measurements import GnssPosition, GnssVelocity
+    from filters.models.baro import BARO_BIAS
+    from filters.models.los import FATHER_BIAS
+    from filters.models.mag import MAG_BIAS
+    from filters.models.pseudorange import IONO_SCALE, TROPO_SCALE, pr_bias_block
 
     with Stopwatch() as sw_load:
         flight = flight_dir if isinstance(flight_dir, Flight) else Flight.open(flight_dir)
@@ -1398,7 +1647,6 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
             from coopnav.estimation.chief import vision_tracks
 
             tracks = vision_tracks(flight.root)
-    layout = StateLayout.with_clock()
     with Stopwatch() as sw_run:
         meas: list = []
         arrival: list = []
@@ -1408,28 +1656,37 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
             meas += fx
             arrival += [m.t for m in fx]
             fix_epochs = fixes.t_ns
-        prb = build_pseudoranges(flight, son, config.pr, skip_epochs_ns=fix_epochs)
-        meas += prb.measurements
-        arrival += [m.t for m in prb.measurements]
-        baro = build_baro(flight, son, config.baro) if "baro0" in flight.vehicle(son).sensors else []
+        prb = build_pseudoranges(flight, son, config.pr, skip_epochs_ns=fix_epochs, bias_states=config.pr.bias_states)
+        meas += prb.measurements + prb.rates
+        arrival += [m.t for m in prb.measurements + prb.rates]
+        has_baro = "baro0" in flight.vehicle(son).sensors
+        baro_state = config.use_baro and config.baro.bias_state and has_baro
+        baro = build_baro(flight, son, config.baro, bias_state=baro_state) if has_baro else []
         if config.use_baro:
             if not baro:
                 raise ValueError(f"vehicle {son!r}: use_baro needs a baro0")
             meas += baro
             arrival += [m.t for m in baro]
         n_mag = 0
+        mag_state = config.use_mag and config.mag_bias_state and "mag0" in flight.vehicle(son).sensors
         if config.use_mag and "mag0" in flight.vehicle(son).sensors:
-            mags = cm.mag_headings(flight, son, _memory_capped_mag(config.mag, config.mag_memory_s), ahrs=ahrs)
+            mag_cfg = (replace(config.mag, disturbance_sigma_deg=0.0) if mag_state
+                       else _memory_capped_mag(config.mag, config.mag_memory_s))
+            mags = cm.mag_headings(flight, son, mag_cfg, ahrs=ahrs)
             meas += mags
             arrival += [m.t for m in mags]
             n_mag = len(mags)
         # the LOS is built even when unused: the father initialisation needs it
         los_cfg = config.los if config.use_los else replace(config.los, source="truth")
+        father_state = config.use_los and config.los.bias_state
+        fbc = None
         if father is not None and (config.use_los or config.init.mode != "fix"):
             if not config.use_los and los_cfg.source == "truth" and "cam0" not in flight.vehicle(son).sensors:
                 los = LosBuild([], np.zeros(0), {})
             else:
-                los = build_father_los(flight, son, father, imu, los_cfg, tracks=tracks)
+                fbc = read_father_broadcasts(flight, father, son, los_cfg)
+                los = build_father_los(flight, son, father, imu, los_cfg, tracks=tracks, broadcasts=fbc,
+                                       bias_state=father_state)
         else:
             los = LosBuild([], np.zeros(0), {})
         if config.use_los:
@@ -1437,8 +1694,72 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
             arr = np.concatenate([np.asarray(arrival, dtype=float), los.arrival])
         else:
             arr = np.asarray(arrival, dtype=float)
+        # near-constant errors as Gauss–Markov states (docs/son.md, "Correlated errors")
+        blocks, P_blocks = [], {}
+        father_cov0 = None
+        if father_state and fbc is not None and fbc.t_valid.size:
+            sig_f = config.los.bias_sigma_scale * np.sqrt(np.median(np.diagonal(fbc.cov, axis1=1, axis2=2), axis=0))
+            blocks.append(GaussMarkovBlock(FATHER_BIAS, 3, tuple(sig_f), config.los.bias_tau_s))
+            father_cov0 = fbc.cov  # the one nearest to t0 is picked below
+        baro_var0 = None
+        if baro_state:
+            sb, tau_b = baro_bias_model(flight, son, config.baro)
+            blocks.append(GaussMarkovBlock(BARO_BIAS, 1, sb, tau_b))
+            baro_var0 = sb * sb
+        if mag_state:
+            sm = math.radians(config.mag.disturbance_sigma_deg)
+            tau_m = config.mag.disturbance_tau_s if config.mag.disturbance_tau_s > 0.0 else None
+            blocks.append(GaussMarkovBlock(MAG_BIAS, 1, sm, tau_m))
+            P_blocks[MAG_BIAS] = sm * sm
+        if config.pr.bias_states and prb.measurements:
+            if config.pr.common_atmosphere:
+                for name, sg in ((IONO_SCALE, config.pr.iono_frac), (TROPO_SCALE, config.pr.tropo_frac)):
+                    blocks.append(GaussMarkovBlock(name, 1, sg, config.pr.bias_tau_s))
+                    P_blocks[name] = sg * sg
+            for sv, sg in prb.bias_sigma_m.items():
+                blocks.append(GaussMarkovBlock(pr_bias_block(sv), 1, sg, config.pr.bias_tau_s))
+                P_blocks[pr_bias_block(sv)] = sg * sg
+        layout = StateLayout.with_clock(blocks)
+        if father_cov0 is not None:
+            # the first LOS's father covariance at the start: the broadcast nearest to the first frame
+            t_first = los.measurements[0].t if los.measurements else float(imu.t[0])
+            j = int(np.argmin(np.abs(fbc.t_valid - t_first)))
+            father_cov0 = config.los.bias_sigma_scale**2 * fbc.cov[j]
         state0, P0, t0, init_info = initial_son_state(flight, son, imu, ahrs, baro, los, config.init, layout, ecef,
-                                                      fixes=fixes)
+                                                      fixes=fixes, father_bias_cov=father_cov0,
+                                                      baro_bias_var=baro_var0)
+        for name, var in ((FATHER_BIAS, father_cov0), (BARO_BIAS, baro_var0), *P_blocks.items()):
+            if var is not None and layout.has_block(name):
+                sl = layout.block(name)
+                # not already set with its cross-covariances (the father start leaves a 1e-12 floor)
+                if np.max(np.abs(P0[sl, sl])) < 1e-9:
+                    P0[sl, sl] = P0[sl, sl] + var
+        init_info["father_iono_gain_m"] = None
+        if config.los.iono_coupling and layout.has_block(FATHER_BIAS) and layout.has_block(IONO_SCALE):
+            g_f = father_iono_gain(flight, father, t0, config.pr)
+            if g_f is not None:
+                fb_, ki = layout.block(FATHER_BIAS), layout.block(IONO_SCALE)
+                c = g_f * float(P0[ki, ki][0, 0])  # cov(b_f, k) = g_f σ_k²
+                # keep P0 positive definite: b_f's own σ must cover its iono part
+                need = np.outer(g_f, g_f) * float(P0[ki, ki][0, 0])
+                Pf = P0[fb_, fb_]
+                lam = np.linalg.eigvalsh(Pf - need).min()
+                if lam < 0.05 * np.linalg.eigvalsh(Pf).min():
+                    P0[fb_, fb_] = Pf + need
+                P0[fb_, ki] = c[:, None]
+                P0[ki, fb_] = c[None, :]
+                # the son's position from the father start inherits it: cov(p, k) = cov(p, b_f) ...
+                # through the start's Jacobian: δp = −J_f b_f  →  cov(p, k) = −J_f g_f σ_k²
+                cpf = P0[layout.p, fb_]
+                if np.any(cpf):
+                    Jf = -cpf @ np.linalg.inv(father_cov0)
+                    P0[layout.p, ki] = (-Jf @ c)[:, None]
+                    P0[ki, layout.p] = P0[layout.p, ki].T
+                try:
+                    np.linalg.cholesky(P0)
+                except np.linalg.LinAlgError:
+                    raise ValueError("initialisation: the father/son iono coupling made P0 indefinite") from None
+                init_info["father_iono_gain_m"] = g_f.tolist()
         # measurements before the initial time cannot be applied
         keep = np.array([m.t >= t0 - 1e-9 for m in meas], dtype=bool)
         meas = [m for m, k in zip(meas, keep) if k]
@@ -1446,10 +1767,10 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
         t_out_ns = cm.output_times(imu, t0, config.output_rate_hz)
         clock_noise = ClockNoise.from_allan(config.clock_h0, config.clock_h_minus2)
 
-        def new_filter(state, P, t):
+        def new_filter(state, P, t, blocks0=None):
             f = ErrorStateEKF(state, P, t, env, imu.noise, layout=layout, clock_noise=clock_noise, ecef=ecef,
                               gate_prob=config.gate_prob, cov_dt=config.cov_dt, max_lag=config.max_lag,
-                              engine=config.engine)
+                              engine=config.engine, blocks0=blocks0)
             i0 = max(0, int(np.searchsorted(imu.t, t, side="right")) - 1)
             f.add_imu_block(imu.t[i0:], imu.w_b[i0:], imu.f_b[i0:])
             return f

@@ -60,19 +60,24 @@ class ModelContext(NamedTuple):
         Earth rate in ``n``, rad/s.
     ecef : filters.models.pseudorange.EcefOrigin or None
         Rotation and origin that place ``n`` in ECEF (pseudorange model only).
+    blocks : mapping of str to ndarray, or None
+        Nominal values of the layout's Gauss–Markov blocks (name → shape (size,)); None when the
+        layout has none (:class:`filters.errorstate.GaussMarkovBlock`).
     """
 
     w_ib_b: np.ndarray
     w_ie_n: np.ndarray
     ecef: object | None = None
+    blocks: object | None = None
 
 
 def default_models() -> dict:
     """Registry ``measurement type -> model function`` used when a filter is given none."""
     from filters import measurements as m
-    from filters.models import baro, gnss, los, mag, pseudorange
+    from filters.models import baro, doppler, gnss, los, mag, pseudorange
 
     return {
+        doppler.PseudorangeRate: doppler.pseudorange_rate,
         m.GnssPosition: gnss.position,
         m.GnssVelocity: gnss.velocity,
         m.MagHeading: mag.heading,

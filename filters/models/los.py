@@ -15,7 +15,12 @@ vector to the target is ``ρ_o``: ``ρ' = ρ_o − C_nb r`` and, to first order,
   the noise, ``R = R_los + J_ρ R_ρ J_ρᵀ``, ``J_ρ = Bᵀ ∂û/∂ρ``.
 - Father/son (:func:`father_los`): ``ρ_o = p_father − p_n``: the position block
   ``Bᵀ ∂û/∂w (−C_cb C_bn)`` is what makes the son's position observable, and the father's
-  broadcast covariance enters ``R`` the same way.
+  broadcast covariance enters ``R`` the same way. With a Gauss–Markov block
+  ``"father_bias"`` (3, NED, m) in the layout the broadcast is ``p_father + b_f`` (its
+  near-constant GNSS error is a state, not noise): ``ρ_o = p_father − b̂_f − p_n``, the block's
+  Jacobian equals the position's, and ``R_father`` should then hold only the fast part of the
+  broadcast error. The LOS observes ``p_n − b_f`` (the relative position) and, through the
+  father's motion over time, the attitude.
 
 Other neglected effects, bounded: the offset between the other vehicle's antenna and its visual
 centre (~0.1 m, unknown attitude: 1 mrad at 100 m, to be covered by ``R_los``) and the
@@ -30,7 +35,10 @@ from filters.measurements import tangent_basis
 from filters.models import Linearization, ModelContext
 from filters.so3 import skew
 
-__all__ = ["chief_los", "father_los", "los_prediction"]
+__all__ = ["chief_los", "father_los", "los_prediction", "FATHER_BIAS"]
+
+#: name of the optional Gauss–Markov block of the father's broadcast position error (NED, m)
+FATHER_BIAS = "father_bias"
 
 
 def los_prediction(C_nb: np.ndarray, C_bc: np.ndarray, rho_cam_n: np.ndarray):
@@ -102,15 +110,18 @@ def father_los(state, meas, layout, ctx: ModelContext) -> Linearization:
     meas : filters.measurements.LosToFather
     layout : filters.errorstate.StateLayout
     ctx : ModelContext
-        Unused.
+        ``blocks["father_bias"]`` when the layout has that block.
 
     Returns
     -------
     Linearization
-        ``y`` (2,); ``H`` (2, n) on δp and δθ; ``R`` (2, 2) with the father's covariance.
+        ``y`` (2,); ``H`` (2, n) on δp, δθ (and δb_f); ``R`` (2, 2) with the father's covariance.
     """
     C = state.C_nb
+    has_bias = layout.has_block(FATHER_BIAS)
     rho_o = meas.p_father_n - state.p_n
+    if has_bias:
+        rho_o = rho_o - ctx.blocks[FATHER_BIAS]
     rho_cam = rho_o - C @ meas.lever_arm_b
     u_hat, J = los_prediction(C, meas.C_bc, rho_cam)
     Bt = tangent_basis(meas.los_c).T
@@ -119,5 +130,7 @@ def father_los(state, meas, layout, ctx: ModelContext) -> Linearization:
     H = np.zeros((2, layout.dim))
     H[:, layout.p] = -J_rho
     H[:, layout.att] = J_rho @ skew(rho_o)
+    if has_bias:
+        H[:, layout.block(FATHER_BIAS)] = -J_rho
     R = meas.R_los + J_rho @ meas.R_father @ J_rho.T
     return Linearization(y, H, R, "los_father", meas.source)

@@ -6,7 +6,14 @@ with the receiver antenna ``p_rx = p_e0 + C_en (p_n + C_nb r_b)`` in ECEF. The s
 position is the one at transmit time in the ECEF frame of that time; the Sagnac term is the
 first-order form of rotating it into the ECEF frame of the reception time (the neglected
 second-order term is below 1 mm). The clock bias ``b_clk`` (m) is the layout's
-``clock_bias`` error state; a layout without it is an error.
+``clock_bias`` error state; a layout without it is an error. A layout with a Gauss–Markov
+block ``pr_bias_block(sv_id)`` (1 state, m) adds that satellite's near-constant range error
+(orbit/clock, or whatever part of the atmosphere residuals is not modelled below) to ``ρ̂``:
+``+ b_sv``, Jacobian 1. Blocks ``"pr_iono_scale"`` and ``"pr_tropo_scale"`` (1 state each,
+dimensionless) are the residuals of the broadcast ionosphere and troposphere models as one
+relative error shared by every satellite: ``+ k_iono·iono_m + k_tropo·tropo_m`` — the
+broadcast-iono residual is mostly one vertical error seen through each ray's obliquity (the
+model delay carries that obliquity), the tropo residual one zenith error through the mapping.
 """
 
 from __future__ import annotations
@@ -18,7 +25,12 @@ import numpy as np
 from filters.models import Linearization, ModelContext
 from filters.so3 import skew
 
-__all__ = ["EcefOrigin", "pseudorange", "OMEGA_IE", "C_LIGHT"]
+__all__ = ["EcefOrigin", "pseudorange", "pr_bias_block", "IONO_SCALE", "TROPO_SCALE", "OMEGA_IE", "C_LIGHT"]
+
+#: optional Gauss–Markov block: relative error of the broadcast iono model, common to all satellites
+IONO_SCALE = "pr_iono_scale"
+#: optional Gauss–Markov block: relative error of the troposphere model, common to all satellites
+TROPO_SCALE = "pr_tropo_scale"
 
 OMEGA_IE = 7.2921151467e-5  #: earth rotation rate (IS-GPS-200), rad/s
 C_LIGHT = 299792458.0  #: speed of light, m/s
@@ -56,6 +68,11 @@ class EcefOrigin:
         object.__setattr__(self, "p_e0", p)
 
 
+def pr_bias_block(sv_id: str) -> str:
+    """Name of the optional Gauss–Markov block of satellite ``sv_id``'s range bias."""
+    return f"pr_bias:{sv_id}"
+
+
 def pseudorange(state, meas, layout, ctx: ModelContext) -> Linearization:
     """Code pseudorange.
 
@@ -67,7 +84,8 @@ def pseudorange(state, meas, layout, ctx: ModelContext) -> Linearization:
     layout : filters.errorstate.StateLayout
         Must contain ``clock_bias``.
     ctx : ModelContext
-        ``ecef`` must be an :class:`EcefOrigin`.
+        ``ecef`` must be an :class:`EcefOrigin`; ``blocks`` holds the satellite's range bias
+        when the layout has its block.
 
     Returns
     -------
@@ -95,4 +113,12 @@ def pseudorange(state, meas, layout, ctx: ModelContext) -> Linearization:
     H[0, layout.p] = gC
     H[0, layout.att] = -gC @ skew(Cr)
     H[0, k_clk] = 1.0
+    name = pr_bias_block(meas.sv_id)
+    if layout.has_block(name):
+        y[0] -= float(ctx.blocks[name][0])
+        H[0, layout.block(name)] = 1.0
+    for name, delay in ((IONO_SCALE, meas.iono_m), (TROPO_SCALE, meas.tropo_m)):
+        if layout.has_block(name):
+            y[0] -= float(ctx.blocks[name][0]) * delay
+            H[0, layout.block(name)] = delay
     return Linearization(y, H, np.array([[meas.sigma_m**2]]), "pr", meas.sv_id)

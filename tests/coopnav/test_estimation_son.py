@@ -39,6 +39,7 @@ from coopnav.sim.simulate import simulate_flight
 from filters.errorstate import StateLayout
 from filters.ins import NavState
 from filters.models import ModelContext
+from filters.models.doppler import pseudorange_rate
 from filters.models.pseudorange import C_LIGHT, OMEGA_IE, pseudorange
 
 SEED = 8642  # not the preset's seed
@@ -127,7 +128,73 @@ def _truth_state(fl, t_ns):
     clk = fl.table("son", "groundtruth/clock")
     k = int(np.searchsorted(clk["t_ns"], t_ns))
     assert clk["t_ns"][k] == t_ns
-    return NavState(p_n=tr["p_n"][0], v_n=tr["v_n"][0], q_nb=tr["q_nb"][0], clock_bias_m=float(clk["clock_bias"][k]))
+    return NavState(p_n=tr["p_n"][0], v_n=tr["v_n"][0], q_nb=tr["q_nb"][0], clock_bias_m=float(clk["clock_bias"][k]),
+                    clock_drift_mps=float(clk["clock_drift"][k]))
+
+
+def test_doppler_residuals_at_truth_are_at_the_noise_level(fl):
+    """The pseudorange-rate model against the simulator: at the true velocity, attitude and clock
+    drift the residuals are within their σ (a few cm/s), while a receiver velocity error of 1 m/s
+    along the street or the opposite sign of the satellite motion would be far outside."""
+    env, ecef = cm.environment(fl)
+    lay = StateLayout.with_clock()
+    imu = cm.load_imu(fl, "son")
+    prb = build_pseudoranges(fl, "son", PrConfig())
+    assert len(prb.rates) == len(prb.measurements) > DURATION
+    ys, sig, ys_v, ys_s = [], [], [], []
+    for m in prb.rates:
+        st = _truth_state(fl, int(round(m.t * 1e9)))
+        ctx = ModelContext(imu.gyro_at(m.t), env.w_ie_n, ecef)
+        ys.append(pseudorange_rate(st, m, lay, ctx).y[0])
+        sig.append(m.sigma_mps)
+        ys_v.append(pseudorange_rate(st.replace(v_n=st.v_n + np.array([1.0, 0.0, 0.0])), m, lay, ctx).y[0])
+        ys_s.append(pseudorange_rate(st, replace(m, sat_v_e=-np.asarray(m.sat_v_e)), lay, ctx).y[0])
+    ys, sig = np.array(ys), np.array(sig)
+    assert np.sqrt(np.mean((ys / sig) ** 2)) < 2.0
+    assert np.max(np.abs(ys)) < 0.3
+    assert np.sqrt(np.mean(np.square(ys_v))) > 5.0 * np.sqrt(np.mean(ys**2))
+    assert np.min(np.abs(ys_s)) > 10.0
+
+
+def test_near_constant_errors_are_states(fl):
+    """The default son layout carries the father's broadcast bias, the baro, magnetometer and
+    satellite biases and the common atmosphere as Gauss–Markov states; the LOS and baro noise
+    then leave them out; the previous design (memory inflation) is still available."""
+    run = run_son(fl, SonConfig.from_name("ins+los+pr2", los_seed=1, init_seed=1))
+    lay = run.layout
+    for name in ("father_bias", "baro_bias", "mag_bias", "pr_iono_scale", "pr_tropo_scale"):
+        assert lay.has_block(name), name
+    svs = {m.split(":", 1)[1] for m in run.counts if m.startswith("pr:")}
+    assert svs and all(lay.has_block(f"pr_bias:{sv}") for sv in svs)
+    assert run.estimates.blocks.shape == (run.t_ns.size, lay.dim - lay.blocks_start)
+    # every block starts with its prior σ, also after the father start (not the start's 1e-12 floor)
+    sig0 = np.sqrt(np.diag(run.estimates.P[0]))
+    assert sig0[lay.block("pr_tropo_scale")][0] == pytest.approx(PrConfig().tropo_frac, rel=1e-3)
+    for name in ("baro_bias", "mag_bias", "pr_iono_scale", *(f"pr_bias:{sv}" for sv in svs)):
+        assert sig0[lay.block(name)][0] > 0.05, name
+    # the father's fix shares the son's iono residual: a positive one lifts a full-sky fix
+    g = run.summary["init"]["father_iono_gain_m"]
+    assert g is not None and g[2] < -1.0 and abs(g[0]) < 1.0 and abs(g[1]) < 1.0
+    P0 = run.estimates.P[0]
+    assert np.all(P0[lay.block("father_bias"), lay.block("pr_iono_scale")][2] < 0.0)
+    assert run.summary["counts"]["prr"]["used"] > 0
+    # the father's bias σ: the broadcast's (scaled); the LOS keeps only the fast part
+    imu = cm.load_imu(fl, "son")
+    cfg = FatherLosConfig(seed=1)
+    fb = read_father_broadcasts(fl, "father", "son", cfg)
+    slow = build_father_los(fl, "son", "father", imu, cfg, broadcasts=fb)
+    fast = build_father_los(fl, "son", "father", imu, cfg, broadcasts=fb, bias_state=True)
+    ratio = [np.trace(b.R_father) / np.trace(a.R_father) for a, b in zip(slow.measurements, fast.measurements)]
+    k = memory_inflation(1.0, None, cfg.memory_s)
+    np.testing.assert_allclose(ratio, cfg.fast_fraction**2 * cfg.fast_inflation / k, rtol=0.05)
+    b_white = build_baro(fl, "son", BaroConfig(), bias_state=True)
+    b_infl = build_baro(fl, "son", BaroConfig())
+    assert max(b.sigma for b in b_white) < 0.5 < min(b.sigma for b in b_infl)
+    legacy = run_son(fl, SonConfig.from_name("ins+los+pr2", los_seed=1, init_seed=1, los_bias_state=False,
+                                             baro_bias_state=False, pr_bias_states=False, pr_doppler=False,
+                                             mag_bias_state=False))
+    assert legacy.layout.dim == 17 and legacy.estimates.blocks is None
+    assert "prr" not in legacy.summary["counts"]
 
 
 def test_pseudorange_residuals_at_truth_are_at_the_noise_level(fl):

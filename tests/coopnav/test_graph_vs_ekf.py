@@ -43,8 +43,11 @@ def son_runs(sim_flight):
     path = sim_flight("canyon", SON_SEED, duration_s=90.0)
     flight = Flight.open(path)
     cfg = sn._config_from_options("ins+los+pr2", {"los": "truth"}, flight)
-    return path, {"ekf": sn.run_son(flight, cfg), "isam2": gr.run_son(flight, cfg, "isam2"),
-                  "batch": gr.run_son(flight, cfg, "batch")}
+    # the graph carries the son's first model (sn.LEGACY: no Doppler, no Gauss–Markov bias
+    # states); the EKF of the same model is its like-for-like peer, the full EKF is kept apart
+    legacy = cfg.replace_flat(**sn.LEGACY)
+    return path, {"ekf": sn.run_son(flight, legacy), "ekf_full": sn.run_son(flight, cfg),
+                  "isam2": gr.run_son(flight, cfg, "isam2"), "batch": gr.run_son(flight, cfg, "batch")}
 
 
 def _d2(a, b, block, t_min):
@@ -135,6 +138,8 @@ def test_son_graph_counts_and_keys(son_runs):
         assert s["los_used"] + s["los_rejected"] == ekf["los_used"] + ekf["los_rejected"]
         assert s["pos_rmse_m"] < 3.0 * ekf["pos_rmse_m"]
     assert runs["isam2"].summary["pos_rmse_m"] <= 1.1 * ekf["pos_rmse_m"]
+    # what the EKF's Doppler and bias states add over that model (the graph does not have them)
+    assert runs["ekf_full"].summary["pos_rmse_m"] < ekf["pos_rmse_m"]
 
 
 def test_estimate_writes_the_ekf_results_layout(chief_runs, tmp_path):

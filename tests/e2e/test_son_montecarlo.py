@@ -1,17 +1,18 @@
-"""Monte Carlo consistency of the father/son EKF (slow: 20 five-minute canyon flights, ~2 min).
+"""Monte Carlo consistency of the father/son EKF (slow: 20 five-minute canyon flights, ~3 min).
 
 ``ins+los+pr2`` with the default start (father + LOS + baro, the canyon's usual case) over 20
 seeded flights, position NEES (3 dof) at 1-s epochs after the 60-s convergence time.
 
-What is asserted is what the filter achieves with margin, and it can fail: the grand average
-NEES within ±50 % of 3 (consistent on average, neither over- nor under-confident by more than
-a factor 1.5), no epoch whose 20-run average NEES exceeds three times the upper bound of the
-95 % band (no sustained gross over-confidence), at least half of the epochs inside the band,
-every run bounded and using its LOS. The chief's criterion — ≥ 90 % of the epochs inside the
-95 % band — is printed, not asserted: this filter reaches 59–88 % on three tuning sets of 20
-seeds (the run-to-run spread of the heading in the canyon makes the 20-run average NEES
-heavy-tailed; docs/son.md). The seeds are none of those the filter was tuned on (4004, 11–13,
-201–208, 6101–6120, 6201–6220, 7001–7020) nor the acceptance seeds of benchmarks/bench_son.py.
+Asserted: the chief's criterion — the 20-run average NEES inside the 95 % χ² band for at least
+90 % of the epochs —, the grand average NEES within the band's range (neither over- nor
+under-confident on average), no epoch whose average exceeds 1.5 × the band's upper bound, and
+every run bounded and using its LOS. On these seeds the filter reaches 100 % of the epochs
+inside [2.02, 4.16] (grand average 2.5, max 3.0) and 99 % on the tuning set 7001–7020
+(docs/son.md). The near-constant errors are states of the filter (father broadcast bias, baro,
+magnetometer, satellite biases, common iono/tropo): before, with them as memory-inflated noise,
+59–88 % of the epochs were inside. The seeds are none of those the filter was tuned on (4004,
+11–13, 201–208, 6101–6120, 6201–6220, 7001–7020) nor the acceptance seeds of
+benchmarks/bench_son.py.
 """
 
 from __future__ import annotations
@@ -31,8 +32,8 @@ def test_son_position_nees_is_consistent(tmp_path):
     assert mc.t[0] >= 60.0 - 1e-6 and mc.t[-1] > 290.0
     print(f"son ANEES mean {rep.mean:.2f}, {100 * rep.fraction_inside:.1f} % of the epochs inside "
           f"[{rep.lo:.2f}, {rep.hi:.2f}] (chief criterion: >= 90 %), max {rep.values.max():.2f}")
-    assert 2.0 <= rep.mean <= 4.5
-    assert rep.values.max() < 3.0 * rep.hi
-    assert rep.fraction_inside >= 0.5
+    assert rep.fraction_inside >= 0.90
+    assert rep.lo <= rep.mean <= rep.hi
+    assert rep.values.max() < 1.5 * rep.hi
     for s in mc.summaries:
-        assert s["los_used"] > 200 and s["pos_max_m"] < 150.0
+        assert s["los_used"] > 200 and s["pos_max_m"] < 60.0
