@@ -54,7 +54,9 @@ vehicles:
       to: chief
       range: {mean_m: 84.2, sigma_m: 18.0, knot_s: 25.0, min_m: 53.0, max_m: 153.0, exact: true}
       azimuth: {mean_deg: 0.0, sigma_deg: 35.0, knot_s: 40.0}
-      elevation: {mean_deg: 1.0, sigma_deg: 2.0, knot_s: 15.0}
+      # 5 deg above the chief (~7 m at 84 m): the vertical separation of cooperative flights,
+      # and the paper's FT1 background (sky, clouds; docs/renderer.md "Target elevation")
+      elevation: {mean_deg: 5.0, sigma_deg: 2.0, knot_s: 15.0}
       jitter_sigma_m: [0.15, 0.15, 0.1]
       jitter_knot_s: 1.5
       yaw: {mode: random, sigma_deg: 40.0, knot_s: 60.0}
@@ -68,7 +70,8 @@ vehicles:
       to: chief
       range: {mean_m: 95.0, sigma_m: 15.0, knot_s: 30.0, min_m: 55.0, max_m: 150.0, exact: true}
       azimuth: {follow: deputy1, offset_deg: 24.0}
-      elevation: {mean_deg: -1.0, sigma_deg: 2.0, knot_s: 15.0}
+      # 2 deg below deputy1 (as before): the two deputies never share a height
+      elevation: {mean_deg: 3.0, sigma_deg: 2.0, knot_s: 15.0}
       jitter_sigma_m: [0.15, 0.15, 0.1]
       jitter_knot_s: 1.5
       yaw: {mode: random, sigma_deg: 40.0, knot_s: 60.0}

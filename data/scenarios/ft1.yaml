@@ -53,7 +53,9 @@ vehicles:
       to: chief
       range: {mean_m: 84.2, sigma_m: 18.0, knot_s: 25.0, min_m: 53.0, max_m: 153.0, exact: true}
       azimuth: {mean_deg: 0.0, sigma_deg: 35.0, knot_s: 40.0}
-      elevation: {mean_deg: 1.0, sigma_deg: 2.0, knot_s: 15.0}
+      # 5 deg above the chief (~7 m at 84 m): the vertical separation of cooperative flights,
+      # and the paper's FT1 background (sky, clouds; docs/renderer.md "Target elevation")
+      elevation: {mean_deg: 5.0, sigma_deg: 2.0, knot_s: 15.0}
       jitter_sigma_m: [0.15, 0.15, 0.1]
       jitter_knot_s: 1.5
       yaw: {mode: random, sigma_deg: 40.0, knot_s: 60.0}

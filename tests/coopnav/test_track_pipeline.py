@@ -175,15 +175,15 @@ def test_nan_hint_empty_stripe_and_window_outside(flights, tmp_path):
     name = "deputy1"
     rho = np.array(inputs.rho_n[name], copy=True)
     C_nb = np.array(inputs.C_nb, copy=True)
-    rho[1, 1] = np.nan  # a corrupt hint component: nan_hint
+    rho[0, 1] = np.nan  # a corrupt hint component while detecting: nan_hint
     C_nb[2] = np.nan  # an attitude hint lost: nan_hint
     # Target hinted 60 m above: its row is far above the image, the stripe misses it.
-    rho[4] = rho[4] + np.array([0.0, 0.0, -300.0])
+    rho[1] = rho[1] + np.array([0.0, 0.0, -300.0])  # (frames 0-2 detect: no track has started)
     mod = dataclasses.replace(inputs, rho_n={name: rho}, C_nb=C_nb)
     rows = _fail_rows(mod, sel)
-    assert rows[1].reason == "nan_hint" and rows[1].method == "NONE"
+    assert rows[0].reason == "nan_hint" and rows[0].method == "NONE"
     assert rows[2].reason == "nan_hint"
-    assert rows[4].reason == "empty_stripe" and rows[4].status == "not_in_fov"
+    assert rows[1].reason == "empty_stripe" and rows[1].status == "not_in_fov"
     # While tracking, a 60° attitude jump puts the prediction out of the image.
     res, _ = run_inputs(inputs, TrackerParams(), sel)
     k = next((i for i, r in enumerate(res[name][:-1]) if r.declared), None)
