@@ -1151,6 +1151,21 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
                                                                   inp.los.separation) if g >= 0}
         attributed: set[int] = set()
         gate_k = math.sqrt(float(chi2.ppf(config.gate_prob, 2)))
+        members: dict[int, list] = {}
+        for x, gx in zip(inp.los.measurements, inp.los.group):
+            if gx >= 0:
+                members.setdefault(int(gx), []).append(x)
+        group_left = {gx: len(v) for gx, v in members.items()}
+
+        def _mag_pick(g, C_m):
+            """The one member of group ``g`` whose implied heading the magnetometer agrees with
+            (2σ) while it refutes every other's (3σ); None if there is no such member."""
+            if mag_check is None:
+                return None
+            yaw = float(so3.dcm_to_euler(C_m)[2])
+            near = [x for x in members[g] if _mag_agrees(mag_check, x.t, yaw + _los_heading_offset(C_m, x), 2.0)]
+            far = [x for x in members[g] if not _mag_agrees(mag_check, x.t, yaw + _los_heading_offset(C_m, x), 3.0)]
+            return near[0] if len(near) == 1 and len(far) == len(members[g]) - 1 else None
         last_accepted = None  # the last LOS the filter accepted
         mag_vetoed = held = 0
         rejected: list = []  # the LOS of the current rejection streak
@@ -1173,15 +1188,28 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
                     mag_used += 1
                 if isinstance(m, LosMeasurement) and id(m) in offered:
                     g, sep = offered[id(m)]
-                    if los_on and g not in attributed:
-                        st, P = ekf.estimate_at(ekf.t)
-                        C_m = st.C_nb @ gyro.between(ekf.t, m.t, st.b_g)
-                        sig_att = math.sqrt(float(np.max(np.linalg.eigvalsh(P[layout.att, layout.att]))))
-                        radius = gate_k * math.hypot(sig_att, _los_heading_sigma(m, 0.0))
-                        # attributed only if it fits this deputy and the gate cannot reach another
-                        if radius < 0.5 * sep and _los_angle(C_m, m) <= radius and ekf.update(m).accepted:
-                            attributed.add(g)
-                    continue
+                    if g in attributed:
+                        continue
+                    st, P = ekf.estimate_at(ekf.t)
+                    C_m = st.C_nb @ gyro.between(ekf.t, m.t, st.b_g)
+                    sig_att = math.sqrt(float(np.max(np.linalg.eigvalsh(P[layout.att, layout.att]))))
+                    radius = gate_k * math.hypot(sig_att, _los_heading_sigma(m, 0.0))
+                    # attributed only if it fits this deputy and the gate cannot reach another;
+                    # from here it is an ordinary LOS of this deputy (alignment or update)
+                    group_left[g] -= 1
+                    if radius < 0.5 * sep:
+                        if _los_angle(C_m, m) > radius:
+                            continue
+                    else:
+                        # the heading is too uncertain for the gate (the alignment phase): when
+                        # the group is complete, the magnetometer may pick the one deputy whose
+                        # implied heading it agrees with (2σ) while it refutes the others' (3σ);
+                        # the alignment still needs align_count such LOS agreeing through the gyro
+                        pick = _mag_pick(g, C_m) if group_left[g] == 0 else None
+                        if pick is None:
+                            continue
+                        m = pick
+                    attributed.add(g)
                 if isinstance(m, LosMeasurement) and config.align_above_deg > 0.0:
                     st, P = ekf.estimate_at(ekf.t)
                     sig_yaw = math.sqrt(P[i_yaw, i_yaw])

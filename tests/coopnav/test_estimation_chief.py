@@ -224,6 +224,26 @@ def test_refused_detections_are_attributed_by_the_filter(flight2dep):
     assert used_bare < run.counts["los:deputy2"]["used"] - 20
 
 
+def test_refused_detections_align_the_heading_with_the_magnetometer(flight2dep):
+    # for the first 45 s the tracker refuses every detection (its hints, 17° off in heading,
+    # cannot tell the deputies 24° apart): the magnetometer picks the deputy each one fits, three
+    # that agree through the gyro align the heading, long before the tracker gets going
+    tracks = _tracks_from_labels(flight2dep, lambda t: (0.0, 0.0))
+    refused = tracks["t_ns"] < 45e9
+    tracks["status"] = np.where(refused, "lost", tracks["status"]).astype(object)
+    tracks["reason"] = np.where(refused, "assoc_other_target", "").astype(object)
+    cfg = ChiefConfig.from_name("los-cdgps", los_source="vision", converge_s=30.0)
+    run = run_chief(flight2dep, cfg, tracks=tracks)
+    ser = run.metrics["series"]
+    at = (ser["t"] > 30.0) & (ser["t"] < 45.0)
+    assert run.summary["alignments"] == 1 and run.summary["los_attributed"] > 20
+    assert np.max(np.abs(np.degrees(ser["err_euler"][at, 2]))) < 0.2
+    assert run.summary["heading_rmse_deg"] < 0.05 and run.summary["recoveries"] == 0
+    # without the magnetometer nothing can pick: no LOS before 45 s
+    nomag = run_chief(flight2dep, replace(cfg, use_mag=False), tracks=tracks)
+    assert nomag.summary["los_attributed"] == 0
+
+
 def test_outliers_are_rejected_counted_and_harmless(flight120, cdgps_run):
     run = run_chief(flight120, ChiefConfig.from_name("los-cdgps", los_seed=7, los_outlier_frac=0.1))
     n_out = run.summary["los_frames"]["deputy1"]["outliers"]
