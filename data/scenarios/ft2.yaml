@@ -54,7 +54,8 @@ vehicles:
       to: chief
       range: {mean_m: 105.9, sigma_m: 20.5, knot_s: 25.0, min_m: 53.0, max_m: 153.0, exact: true}
       azimuth: {mean_deg: 0.0, sigma_deg: 25.0, knot_s: 45.0}
-      elevation: {mean_deg: 1.0, sigma_deg: 3.0, knot_s: 10.0}
+      # 3 deg ~ 6 m above the chief (separation), at/below its height ~10 % of the time: ~15 % terrain (docs/renderer.md)
+      elevation: {mean_deg: 3.0, sigma_deg: 3.0, knot_s: 10.0}
       jitter_sigma_m: [0.15, 0.15, 0.1]
       jitter_knot_s: 1.5
       yaw: {mode: random, sigma_deg: 40.0, knot_s: 60.0}
