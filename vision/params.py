@@ -247,9 +247,13 @@ class TrackerParams:
     det_templates : int
         When ``select_template`` offers several database templates (a list, best first), the
         detector tries up to this many and keeps the highest γmax (one threshold τ_det for
-        all). 3, the simulator database's templates per bin: on the simulated flights the
-        best of a bin's templates finds the target in about half the frames against a third
-        for its single best-contrast template, with no more false peaks above τ_det.
+        all). Beyond the paper, which matches the one template of the hinted range. Each
+        template more is one more chance for clutter anywhere in the full-width stripe to pass
+        τ_det (multiple testing): on the current presets the third of a bin's three templates
+        added wrong detections over terrain, 2 against 3 (flights of §8.0 in docs/vision.md):
+        ft3 8872 FA+WD 8.1 → 0 % (CD 75.0 → 79.8), ft3 8871 2.9 → 1.05 %, ft2 8871
+        0.83 → 0.28 %, equal on ft1 and ft1-2dep; the second one still finds the target
+        where the best-contrast one alone does not (1: ft1 8862 CD 92.5 → 89.5 %).
     tm_unique : bool
         Template matching inside the window (TM-inside, TM-outside) must have exactly one
         peak above its threshold (beyond the paper, which takes γmax alone; the MF's rule
@@ -343,7 +347,7 @@ class TrackerParams:
     tr_relative_motion: bool = True
     W_out_scale: float = 3.0
     tm_out_outside_fov: bool = False
-    det_templates: int = 3
+    det_templates: int = 2
     det_memory: bool = False
     tr_anchor: bool = False
     mf_verify_min: float = -1.0
