@@ -56,6 +56,7 @@ __all__ = [
 # A DCM coming from a quaternion or Euler angles is orthonormal to ~1e-15; 1e-6 only rejects
 # matrices that are not rotations at all (wrong array passed, degrees, a transpose of a
 # reflection), never an honest round-off.
+_EYE3 = np.eye(3)
 _ROT_TOL = 1e-6
 
 
@@ -72,6 +73,15 @@ def _finite_array(name: str, x, tail: tuple[int, ...]) -> np.ndarray:
 
 def _rotation(name: str, C) -> np.ndarray:
     C = _finite_array(name, C, (3, 3))
+    if C.shape == (3, 3):
+        # one matrix (every frame of a track): the same test without the batched numpy calls,
+        # which cost more than the arithmetic (the determinant by cofactors)
+        a, b, c, d, e, f, g, h, i = C.ravel().tolist()
+        err = float(np.abs(C @ C.T - _EYE3).max())
+        det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+        if err > _ROT_TOL or det <= 0.0:
+            raise ValueError(f"{name}: not a rotation matrix (orthonormal with det +1)")
+        return C
     err = np.abs(C @ np.swapaxes(C, -1, -2) - np.eye(3)).max(axis=(-2, -1))
     if np.any(err > _ROT_TOL) or np.any(np.linalg.det(C) <= 0.0):
         raise ValueError(f"{name}: not a rotation matrix (orthonormal with det +1)")

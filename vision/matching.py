@@ -48,6 +48,7 @@ covariance grows with mismatch, which is the honest direction.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import cv2
@@ -169,56 +170,54 @@ def subpixel_peak(
     """
     if method not in SUBPIXEL_METHODS:
         raise ValueError(f"subpixel method: {method!r} not in {SUBPIXEL_METHODS}")
-    z = np.asarray(z, dtype=float)
-    z0 = z[1, 1]
+    # Python floats: nine numbers, for which numpy's per-call overhead exceeds the arithmetic
+    # (this runs on every peak of every frame).
+    (z00, z01, z02), (z10, z0, z12), (z20, z21, z22) = np.asarray(z, dtype=float).tolist()
+    fin = math.isfinite
     # Curvatures of the score itself, for the covariance, whatever the interpolation method.
-    gu, huu = _second_diff(z[1, 0], z0, z[1, 2])
-    gv, hvv = _second_diff(z[0, 1], z0, z[2, 1])
-    huv = 0.25 * (z[2, 2] - z[2, 0] - z[0, 2] + z[0, 0])
+    gu, huu = _second_diff(z10, z0, z12)
+    gv, hvv = _second_diff(z01, z0, z21)
+    huv = 0.25 * (z22 - z20 - z02 + z00)
     hess = np.array([[huu, huv], [huv, hvv]])
-    extra = np.zeros(2)
     if method == "none":
-        for i, (zm, zp, h) in enumerate(((z[1, 0], z[1, 2], huu), (z[0, 1], z[2, 1], hvv))):
-            if not (np.isfinite(zm) and np.isfinite(zp) and h < 0):
-                extra[i] = 1.0 / 12.0
+        extra = np.array([0.0 if (fin(zm) and fin(zp) and hh < 0) else 1.0 / 12.0
+                          for zm, zp, hh in ((z10, z12, huu), (z01, z21, hvv))])
         return 0.0, 0.0, hess, extra, float(z0)
 
-    if method == "gaussian" and np.all(z[np.isfinite(z)] > 0) and z0 > 0:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            w = np.log(z)
-    else:
-        w = z  # log undefined for non-positive scores: the quadratic is the fallback
-    w0 = w[1, 1]
-    lg_u, lh_uu = _second_diff(w[1, 0], w0, w[1, 2])
-    lg_v, lh_vv = _second_diff(w[0, 1], w0, w[2, 1])
-    lh_uv = 0.25 * (w[2, 2] - w[2, 0] - w[0, 2] + w[0, 0])
+    vals = (z00, z01, z02, z10, z0, z12, z20, z21, z22)
+    if method == "gaussian" and all(v > 0 for v in vals if fin(v)) and z0 > 0:
+        w00, w01, w02, w10, w0, w12, w20, w21, w22 = (math.log(v) if fin(v) else v for v in vals)
+    else:  # log undefined for non-positive scores: the quadratic is the fallback
+        w00, w01, w02, w10, w0, w12, w20, w21, w22 = vals
+    lg_u, lh_uu = _second_diff(w10, w0, w12)
+    lg_v, lh_vv = _second_diff(w01, w0, w21)
+    lh_uv = 0.25 * (w22 - w20 - w02 + w00)
 
     def axis(zm: float, zp: float, g: float, h: float) -> tuple[float, float]:
         """Separable 3-point parabola on one axis; returns (offset, extra variance)."""
-        if not (np.isfinite(zm) and np.isfinite(zp)):
+        if not (fin(zm) and fin(zp)):
             return 0.0, 1.0 / 12.0
         if h < 0 and zm <= w0 and zp <= w0:
-            return float(np.clip(-g / h, -0.5, 0.5)), 0.0
+            return min(max(-g / h, -0.5), 0.5), 0.0
         # A neighbour is higher: the true maximum lies beyond the searched positions.
         return (0.5 if zp > zm else -0.5), 0.25
 
-    du, eu = axis(w[1, 0], w[1, 2], lg_u, lh_uu)
-    dv, ev = axis(w[0, 1], w[2, 1], lg_v, lh_vv)
-    extra[:] = (eu, ev)
-    Hw = np.array([[lh_uu, lh_uv], [lh_uv, lh_vv]])
-    if eu == 0.0 and ev == 0.0 and np.all(np.isfinite(Hw)):
+    du, eu = axis(w10, w12, lg_u, lh_uu)
+    dv, ev = axis(w01, w21, lg_v, lh_vv)
+    extra = np.array([eu, ev])
+    if eu == 0.0 and ev == 0.0 and all(fin(x) for x in (lh_uu, lh_uv, lh_vv)):
         # Full 2-D Newton step when the surface is concave: it accounts for a tilted
         # (elongated, rotated) peak that the separable fit mis-places.
-        det = Hw[0, 0] * Hw[1, 1] - Hw[0, 1] ** 2
-        if Hw[0, 0] < 0 and det > 0:
-            step = -np.linalg.solve(Hw, [lg_u, lg_v])
-            if np.all(np.abs(step) <= 0.75):
-                du, dv = float(np.clip(step[0], -0.5, 0.5)), float(np.clip(step[1], -0.5, 0.5))
-    d = np.array([du, dv])
+        det = lh_uu * lh_vv - lh_uv**2
+        if lh_uu < 0 and det > 0:
+            su = -(lh_vv * lg_u - lh_uv * lg_v) / det  # −H⁻¹ g of the 2×2 Hessian
+            sv = -(lh_uu * lg_v - lh_uv * lg_u) / det
+            if abs(su) <= 0.75 and abs(sv) <= 0.75:
+                du, dv = min(max(su, -0.5), 0.5), min(max(sv, -0.5), 0.5)
     gain = 0.0
-    if np.all(np.isfinite(hess)):
-        gain = float(np.array([gu, gv]) @ d + 0.5 * d @ hess @ d)
-    z_peak = float(min(z0 + max(gain, 0.0), 1.0)) if np.isfinite(gain) else float(z0)
+    if all(fin(x) for x in (huu, huv, hvv)):
+        gain = gu * du + gv * dv + 0.5 * (huu * du * du + 2.0 * huv * du * dv + hvv * dv * dv)
+    z_peak = float(min(z0 + max(gain, 0.0), 1.0)) if fin(gain) else float(z0)
     return du, dv, hess, extra, z_peak
 
 
