@@ -23,7 +23,7 @@ keyframe; GNSS, pseudoranges, magnetometer and barometer between them, through t
 prediction with its bias Jacobians), at the GNSS epochs, or at both (``union``, ~2 Hz on the
 presets whose frames are 0.5 s off the GNSS epochs).
 
-Differences from the EKF runs, on purpose: no χ² gate (a Huber kernel instead; "rejected" =
+Differences from the EKF runs, on purpose: no χ² gate (a Cauchy kernel instead; "rejected" =
 final whitened χ² beyond the EKF's gate), no heading alignment or covariance "recovery" (the
 graph relinearises: iSAM2 iterates while the newest keyframe moves), and a random-walk bias
 model (``CombinedImuFactor``; a Gauss–Markov τ in ``sensor.yaml`` is reported in the summary as
@@ -73,7 +73,7 @@ class GraphConfig:
 
     keyframes: str = "camera"
     max_gap_s: float = 1.5
-    robust: str = "huber"
+    robust: str = "cauchy"
     robust_prob: float = 0.99
     max_extra_iterations: int = 5
     batch_max_iterations: int = 100
