@@ -197,7 +197,12 @@ def run_chief(flight_dir, config=None, method: str = "isam2", graph: GraphConfig
         kf = keyframe_times(inp.t0, keyframe_epochs(inp.flight, inp.chief, graph.keyframes), float(imu.t[-1]),
                             graph.max_gap_s)
         nav = _graph_parts(imu, inp.env, kf, graph, ecef=inp.ecef)
-        run, est, counts, stats = _solve(nav, inp.state0, inp.P0, layout, inp.meas, inp.arrival, t_out, method, graph,
+        # the detections the tracker refused for identity are offered to every deputy
+        # (LosBuild.group): the EKF attributes them, the graph has no such step and leaves them
+        offered = {id(x) for x, g in zip(inp.los.measurements, inp.los.group) if g >= 0}
+        keep = np.array([id(x) not in offered for x in inp.meas], dtype=bool)
+        meas = [x for x, k in zip(inp.meas, keep) if k]
+        run, est, counts, stats = _solve(nav, inp.state0, inp.P0, layout, meas, inp.arrival[keep], t_out, method, graph,
                                          config.gate_prob,
                                          mag_until_los=bool(config.use_mag and inp.los.measurements))
     metrics = cm.error_metrics(t_out_ns, est, inp.truth, layout, config.converge_s)
