@@ -172,3 +172,34 @@ def test_graph_config_errors():
         gr.GraphConfig(max_gap_s=0.0)
     with pytest.raises(ValueError, match="robust"):
         gr.GraphConfig(robust="l2")
+
+
+def test_graph_leaves_out_the_detections_offered_to_every_deputy(sim_flight):
+    # a track.csv of the truth labels where deputy2's rows after 30 s are refused for identity:
+    # the EKF offers each to both deputies and attributes it; the graph must use none of them
+    path = sim_flight("ft1-2dep", 613, duration_s=60.0)
+    fl = Flight.open(path)
+    lab = fl.labels("chief")
+    m = (lab["in_fov"] == 1) & np.isfinite(lab["u"])
+    t_ns = np.array(lab["t_ns"][m], dtype=np.int64)
+    uv = np.column_stack([lab["u"][m], lab["v"][m]])
+    los = fl.camera("chief").unproject(uv)
+    n = t_ns.size
+    refused = (np.array(lab["target"][m]) == "deputy2") & (t_ns > 30e9)
+    tracks = {"t_ns": t_ns, "target": np.array(lab["target"][m], dtype=object),
+              "status": np.where(refused, "lost", "tracked").astype(object),
+              "method": np.array(["TM_IN"] * n, dtype=object), "u": uv[:, 0], "v": uv[:, 1],
+              "los_x": los[:, 0], "los_y": los[:, 1], "los_z": los[:, 2], "cov_uu": np.full(n, 0.25),
+              "cov_uv": np.zeros(n), "cov_vv": np.full(n, 0.25), "score": np.full(n, 0.95),
+              "reason": np.where(refused, "assoc_other_target", "").astype(object)}
+    cfg = ch.ChiefConfig.from_name("los-cdgps", los_source="vision", converge_s=20.0)
+    from filters.errorstate import StateLayout
+
+    inp = ch.chief_inputs(fl, cfg, StateLayout(), tracks=tracks)
+    n_offered = int(np.sum(inp.los.group >= 0))
+    assert n_offered == 2 * int(refused.sum()) > 20  # one per deputy
+    g = gr.run_chief(fl, cfg, "isam2", tracks=tracks).summary
+    n_regular = len(inp.los.measurements) - n_offered
+    # (the graph may skip a LOS at the edges of its keyframes; the offered ones would add > 20)
+    assert n_regular - 2 <= g["los_used"] + g["los_rejected"] <= n_regular
+    assert ch.run_chief(fl, cfg, tracks=tracks).summary["los_attributed"] > 0.8 * refused.sum()
