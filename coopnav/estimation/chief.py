@@ -780,23 +780,6 @@ def chief_name(flight, name: str | None) -> str:
     return chiefs[0]
 
 
-def _body_rotation(imu, t0: float, t1: float, b_g) -> np.ndarray:
-    """``ΔC`` with ``C_nb(t1) ≈ C_nb(t0) ΔC``: the bias-corrected gyro integrated from t0 to t1
-    (the earth rate, 7e-5 rad/s, is neglected over the fraction of a second this spans)."""
-    from filters import so3
-
-    if t1 <= t0:
-        return np.eye(3)
-    i0, i1 = np.searchsorted(imu.t, [t0, t1])
-    ts = np.concatenate([[t0], imu.t[i0:i1], [t1]])
-    w = np.vstack([imu.gyro_at(t0), imu.w_b[i0:i1], imu.gyro_at(t1)]) - np.asarray(b_g)
-    phi = 0.5 * (w[1:] + w[:-1]) * np.diff(ts)[:, None]
-    C = np.eye(3)
-    for p in phi:
-        C = C @ so3.exp(p)
-    return C
-
-
 class GyroAttitude:
     """The body attitude from the raw gyro alone, for comparing LOS taken seconds apart.
 
@@ -1215,7 +1198,7 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
                     sig_yaw = math.sqrt(P[i_yaw, i_yaw])
                     if sig_yaw > math.radians(config.align_above_deg):
                         # the attitude at the exposure: the current one rotated back by the gyro
-                        C_m = st.C_nb @ _body_rotation(imu, m.t, ekf.t, st.b_g).T
+                        C_m = st.C_nb @ gyro.between(ekf.t, m.t, st.b_g)
                         dpsi = _los_heading_offset(C_m, m)
                         if abs(dpsi) <= 5.0 * sig_yaw:
                             if not _mag_agrees(mag_check, m.t, float(so3.dcm_to_euler(C_m)[2]) + dpsi):
@@ -1263,7 +1246,7 @@ def run_chief(flight_dir, config: ChiefConfig = ChiefConfig(), *, tracks=None) -
                         # is off) and must not reset the filter
                         st, P = ekf.estimate_at(ekf.t)
                         ok, dpsi = rigid(rejected, st.C_nb, ekf.t, st.b_g)
-                        C_m = st.C_nb @ gyro.between(ekf.t, m.t)
+                        C_m = st.C_nb @ gyro.between(ekf.t, m.t, st.b_g)
                         if ok and _mag_agrees(mag_check, m.t, float(so3.dcm_to_euler(C_m)[2]) + dpsi):
                             # (and the magnetometer does not contradict the heading they imply)
                             P = P.copy()

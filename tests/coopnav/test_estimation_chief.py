@@ -156,8 +156,19 @@ def test_a_persistent_wrong_track_does_not_reset_the_filter(flight120, shift):
     assert loose.summary["heading_rmse_deg"] > 3.0 * run.summary["heading_rmse_deg"]
 
 
+def _body_rotation(imu, t0: float, t1: float, b_g) -> np.ndarray:
+    """Reference: the bias-corrected gyro multiplied sample by sample from t0 to t1 (trapezoid)."""
+    i0, i1 = np.searchsorted(imu.t, [t0, t1])
+    ts = np.concatenate([[t0], imu.t[i0:i1], [t1]])
+    w = np.vstack([imu.gyro_at(t0), imu.w_b[i0:i1], imu.gyro_at(t1)]) - np.asarray(b_g)
+    C = np.eye(3)
+    for p in 0.5 * (w[1:] + w[:-1]) * np.diff(ts)[:, None]:
+        C = C @ so3.exp(p)
+    return C
+
+
 def test_gyro_attitude_matches_the_sample_by_sample_product(flight120):
-    from coopnav.estimation.chief import GyroAttitude, _body_rotation
+    from coopnav.estimation.chief import GyroAttitude
 
     imu = cm.load_imu(Flight.open(flight120), "chief")
     g = GyroAttitude(imu)
@@ -596,16 +607,18 @@ def test_heading_offset_is_exact_for_any_heading_error(flight120):
         assert math.degrees(_los_heading_offset(C, m) - base) == pytest.approx(-err_deg, abs=0.01)
 
 
-def test_body_rotation_and_magnetometer_check():
-    from coopnav.estimation.chief import _body_rotation, _mag_agrees
+def test_gyro_rotation_between_frames_and_magnetometer_check():
+    from coopnav.estimation.chief import GyroAttitude, _mag_agrees
 
     t = np.arange(0.0, 2.0, 0.01)
     w = np.tile([0.0, 0.0, 0.5], (t.size, 1))
     imu = cm.ImuData(t_ns=(t * 1e9).astype(np.int64), t=t, w_b=w, f_b=np.zeros_like(w), noise=None,
                      gyro_bias_sigma=0.0, accel_bias_sigma=0.0, rate_hz=100.0)
-    np.testing.assert_allclose(_body_rotation(imu, 0.205, 0.755, np.zeros(3)), so3.exp(np.array([0, 0, 0.5 * 0.55])),
-                               atol=1e-12)
-    np.testing.assert_allclose(_body_rotation(imu, 1.0, 0.5, np.zeros(3)), np.eye(3))
+    g = GyroAttitude(imu)
+    np.testing.assert_allclose(g.between(0.205, 0.755), so3.exp(np.array([0, 0, 0.5 * 0.55])), atol=1e-12)
+    np.testing.assert_allclose(g.between(1.0, 0.5), so3.exp(np.array([0, 0, -0.25])), atol=1e-12)  # backwards
+    # a bias equal to the rate leaves no rotation
+    np.testing.assert_allclose(g.between(0.205, 0.755, [0.0, 0.0, 0.5]), np.eye(3), atol=1e-12)
     check = (np.array([0.0, 1.0]), np.array([0.0, 0.0]), np.array([0.1, 0.1]))
     assert _mag_agrees(check, 1.0, 0.25) and not _mag_agrees(check, 1.0, 0.35)
     assert _mag_agrees(check, 10.0, 3.0)  # no magnetometer sample near that time: no veto
