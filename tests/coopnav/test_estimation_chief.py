@@ -510,6 +510,15 @@ def test_bad_configuration_values():
         ChiefConfig(converge_s=-1.0)
     with pytest.raises(ValueError, match="recover_after"):
         ChiefConfig(recover_after=-1)
+    with pytest.raises(ValueError, match="align_count"):
+        ChiefConfig(align_count=2)  # two offsets always fit a line
+    with pytest.raises(ValueError, match="align_count"):
+        ChiefConfig(align_count=3.5)
+    for name in ("align_window_s", "consistency_floor_deg", "consistency_tol"):
+        with pytest.raises(ValueError, match=name):
+            ChiefConfig(**{name: 0.0})
+        with pytest.raises(ValueError, match=name):
+            ChiefConfig(**{name: float("nan")})
     with pytest.raises(ValueError, match="rate_hz"):
         cm.MagConfig(rate_hz=0.0)
     with pytest.raises(ValueError, match="dt"):
