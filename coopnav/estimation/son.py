@@ -644,6 +644,12 @@ class SonConfig:
                 top[k] = v
             else:
                 sub[p][k[len(p) + 1:]] = v
+        from dataclasses import fields
+
+        for obj, kv, pre in [(self, top, "")] + [(getattr(self, p), kv, p + "_") for p, kv in sub.items()]:
+            bad = sorted(set(kv) - {f.name for f in fields(obj)})
+            if bad:
+                raise ValueError(f"{', '.join(pre + b for b in bad)}: no such {type(obj).__name__} field")
         return replace(self, **top, **{p: replace(getattr(self, p), **kv) for p, kv in sub.items() if kv})
 
     @classmethod

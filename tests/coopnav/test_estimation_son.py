@@ -81,6 +81,17 @@ def test_config_names_parse():
     assert c.use_los and c.pr.max_pr == 2 and c.los.seed == 5 and c.pr.memory_s == 3.0 and c.init.mode == "father"
     assert SonConfig.from_name("ins+pr1").los.source == "none"
     assert not SonConfig.from_name("ins").use_baro and SonConfig.from_name("gnss-ins").full_sky
+    # replace_flat takes the same prefixed names; LEGACY switches off what the graph lacks
+    from coopnav.estimation.son import LEGACY
+
+    leg = c.replace_flat(**LEGACY)
+    assert (leg.los.bias_state, leg.baro.bias_state, leg.pr.bias_states, leg.pr.doppler, leg.mag_bias_state) == (
+        False, False, False, False, False)
+    assert leg.los.seed == 5 and leg.pr.max_pr == 2 and leg.init.mode == "father"  # the rest kept
+    with pytest.raises(ValueError, match="pr_no_such_field: no such PrConfig field"):
+        c.replace_flat(pr_no_such_field=1)
+    with pytest.raises(ValueError, match="nonsense: no such SonConfig field"):
+        c.replace_flat(nonsense=1)
 
 
 @pytest.mark.parametrize("name", ["", "INS", "ins+los", "ins+pr-1", "ins+pr2+los", "gnss", "ins+los+prx"])
