@@ -1919,8 +1919,9 @@ def monte_carlo(preset: str, seeds, workdir, config: SonConfig | None = None, *,
 def full_sky_flight(flight, out, *, elevation_mask_deg: float | None = None) -> Path:
     """Re-simulate a simulated flight with the son's sky unobstructed (the ``gnss-ins`` reference).
 
-    The flight's scenario (``truth.scenario_file``, else the preset named ``scenario``) is
-    copied with the son's ``gnss.mask`` switched to ``elevation`` (everything else — multipath,
+    The flight's scenario (the document ``flight.yaml`` records in ``truth.scenario_doc``; for
+    flights simulated before it was recorded, the file ``truth.scenario_file``, else the preset
+    named ``scenario``) is copied with the son's ``gnss.mask`` switched to ``elevation`` (everything else — multipath,
     the receiver, the seed, the duration, the link options — unchanged) to a temporary file and
     simulated geometry-only into ``out``. Every random stream of the simulator is spawned from
     the seed per stage, so the trajectory and the IMU are the same; this is checked (the son's
@@ -1955,12 +1956,22 @@ def full_sky_flight(flight, out, *, elevation_mask_deg: float | None = None) -> 
     if meta.seed is None:
         raise ValueError("gnss-ins: the full-sky reference needs a simulated flight (flight.yaml seed is null)")
     son = _role(flight, "son", None)
-    src = meta.truth.get("scenario_file") if hasattr(meta.truth, "get") else None
-    try:
-        path = resolve_scenario(src if src and Path(str(src)).is_file() else meta.scenario)
-    except ValueError:
-        path = resolve_scenario(Path(str(src)).stem if src else meta.scenario)
-    doc = yaml.safe_load(Path(path).read_text())
+    truth = meta.truth if hasattr(meta.truth, "get") else {}
+    recorded = truth.get("scenario_doc")
+    if recorded:
+        from coopnav.io.flight import thaw
+
+        doc = thaw(recorded)
+        path = Path(str(truth.get("scenario_file") or f"{meta.scenario}.yaml"))
+        where = f"flight.yaml truth.scenario_doc ({path.name})"
+    else:
+        src = truth.get("scenario_file")
+        try:
+            path = resolve_scenario(src if src and Path(str(src)).is_file() else meta.scenario)
+        except ValueError:
+            path = resolve_scenario(Path(str(src)).stem if src else meta.scenario)
+        doc = yaml.safe_load(Path(path).read_text())
+        where = str(path)
     found = False
     for v in doc.get("vehicles", []):
         if v.get("name") == son:
@@ -1971,7 +1982,7 @@ def full_sky_flight(flight, out, *, elevation_mask_deg: float | None = None) -> 
             v["gnss"] = g
             found = True
     if not found:
-        raise ValueError(f"gnss-ins: vehicle {son!r} is not in the scenario {path}")
+        raise ValueError(f"gnss-ins: vehicle {son!r} is not in the scenario {where}")
     link = dict(meta.truth.get("link", {})) if hasattr(meta.truth, "get") else {}
     out = Path(out)
     with tempfile.TemporaryDirectory(prefix="coopnav-fullsky-") as tmp:
@@ -1986,7 +1997,7 @@ def full_sky_flight(flight, out, *, elevation_mask_deg: float | None = None) -> 
     same = a["t_ns"].shape == b["t_ns"].shape and all(np.array_equal(a[k], b[k]) for k in a)
     if not same:
         raise ValueError(f"gnss-ins: the full-sky re-simulation of {flight.root} does not reproduce its IMU "
-                         f"(scenario {path} changed since the flight was simulated?)")
+                         f"(scenario {where} changed since the flight was simulated?)")
     return out
 
 

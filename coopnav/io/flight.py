@@ -62,6 +62,7 @@ __all__ = [
     "label_errors",
     "frame_subset_errors",
     "PNG_COMPRESSION",
+    "thaw",
 ]
 
 FLIGHT_YAML = "flight.yaml"
@@ -79,11 +80,13 @@ def _freeze(v: Any) -> Any:
     return v
 
 
-def _thaw(v: Any) -> Any:
+def thaw(v: Any) -> Any:
+    """A plain, mutable copy (dicts and lists) of a frozen ``flight.yaml`` value such as
+    :attr:`FlightMeta.truth`."""
     if isinstance(v, Mapping):
-        return {k: _thaw(x) for k, x in v.items()}
+        return {k: thaw(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_thaw(x) for x in v]
+        return [thaw(x) for x in v]
     return v
 
 
@@ -232,8 +235,8 @@ class FlightMeta:
                          for r in self.relative],
             "links": [{"from": k.src, "to": k.dst, "file": k.file} for k in self.links],
             "images": bool(self.images),
-            "units": _thaw(self.units),
-            "truth": _thaw(self.truth),
+            "units": thaw(self.units),
+            "truth": thaw(self.truth),
         }
 
     @classmethod

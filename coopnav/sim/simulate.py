@@ -493,6 +493,17 @@ def _gnss(w: FlightWriter, ctx: SimContext, rng: np.random.Generator, rng_link: 
     return info
 
 
+def _scenario_doc(source: str) -> dict | None:
+    """The scenario file's YAML document (None if it cannot be read back)."""
+    import yaml
+
+    try:
+        doc = yaml.safe_load(Path(source).read_text())
+    except (OSError, yaml.YAMLError):
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
 def _geometric_label(
     camera: PinholeCamera, C_cn: np.ndarray, p_cam: np.ndarray, p_tgt: np.ndarray, span_m: float
 ) -> dict:
@@ -751,6 +762,9 @@ def simulate_flight(
             images=bool(images),
             truth={
                 "scenario_file": Path(sc.source).name,
+                # the scenario as simulated, so that a flight from a scenario file outside the
+                # presets can be re-simulated (the gnss-ins twin) wherever the flight is moved
+                "scenario_doc": _scenario_doc(sc.source),
                 "turns": {
                     v.name: (ctx.motions[v.name].turns.count if ctx.motions[v.name].turns else 0) for v in sc.vehicles
                 },

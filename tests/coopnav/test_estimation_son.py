@@ -456,6 +456,32 @@ def test_full_sky_twin_reproduces_the_imu_and_sees_more_satellites(fl, tmp_path)
     assert "ElevationMask" in twin.sensor_yaml("son", "gnss0")["comment"]
 
 
+def test_full_sky_twin_of_a_flight_from_a_scenario_file_that_is_gone(tmp_path):
+    """A study's own scenario file (here: the canyon with another magnetometer): flight.yaml
+    records the scenario, so the twin is re-simulated from it after the file has been moved,
+    not from the preset of the same name (whose IMU differs)."""
+    from coopnav.sim.scenario import resolve_scenario
+
+    text = resolve_scenario("canyon").read_text()
+    assert "mag: {heading_error_deg: 6.0}" in text and "imu: {rate_hz: 100}" in text
+    study = tmp_path / "my_canyon.yaml"
+    study.write_text(text.replace("mag: {heading_error_deg: 6.0}", "mag: {heading_error_deg: 1.0}")
+                     .replace("imu: {rate_hz: 100}", "imu: {rate_hz: 100, accelerometer_random_walk: 3.5e-4}"))
+    out = tmp_path / "f"
+    simulate_flight(study, out, seed=SEED, duration_s=DURATION, images=False, progress=False)
+    study.unlink()
+    f = Flight.open(out)
+    assert f.meta.truth["scenario_file"] == "my_canyon.yaml"
+    twin = Flight.open(full_sky_flight(f, tmp_path / "full"))
+    a, b = f.table("son", "imu0"), twin.table("son", "imu0")
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert "ElevationMask" in twin.sensor_yaml("son", "gnss0")["comment"]
+    # a flight.yaml of before the record falls back to the preset and says why it fails
+    old = Flight(f.root, replace(f.meta, truth={k: v for k, v in f.meta.truth.items() if k != "scenario_doc"}))
+    with pytest.raises(ValueError, match="does not reproduce its IMU"):
+        full_sky_flight(old, tmp_path / "full_old")
+
+
 def test_full_sky_needs_a_simulated_flight(fl):
     meta = replace(fl.meta, seed=None)
     fake = Flight(fl.root, meta)
