@@ -138,12 +138,16 @@ class GaussMarkovBlock:
         values). The driving PSD is ``2σ²/τ``, so the variance stays at ``σ²`` in steady state.
     tau_s : float or None
         Correlation time, s; None = a random constant (no process noise, no decay).
+    unit : str
+        The states' unit, for tables and CSV headers (``"m"``, ``"rad"``; ``""`` for a
+        dimensionless scale factor).
     """
 
     name: str
     size: int
     sigma: float | tuple[float, ...]
     tau_s: float | None = None
+    unit: str = ""
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -159,6 +163,8 @@ class GaussMarkovBlock:
             if not (math.isfinite(tau) and tau > 0.0):
                 raise ValueError(f"tau_s: block {self.name!r}: must be > 0 s or None, got {self.tau_s!r}")
             object.__setattr__(self, "tau_s", tau)
+        if not isinstance(self.unit, str):
+            raise ValueError(f"unit: block {self.name!r}: expected a str, got {self.unit!r}")
 
     @property
     def decay_rate(self) -> float:

@@ -680,7 +680,17 @@ def results_columns(layout) -> list[tuple[str, str, str]]:
     if layout.has_clock:
         cols += [("sigma_clock_bias", "sigma_clock_bias [m]", "%.6g"),
                  ("sigma_clock_drift", "sigma_clock_drift [m s^-1]", "%.6g")]
+    # the Gauss–Markov blocks (the son's father/baro/magnetometer/pseudorange biases): the
+    # nominal value, then its 1σ, named as StateLayout.labels()
+    for label, unit in _block_labels(layout):
+        cols += [(label, f"{label} [{unit}]", "%.6g"), (f"sigma_{label}", f"sigma_{label} [{unit}]", "%.6g")]
     return cols
+
+
+def _block_labels(layout) -> list[tuple[str, str]]:
+    """``(label, unit)`` of every Gauss–Markov state in layout order (labels as
+    :meth:`filters.errorstate.StateLayout.labels`)."""
+    return [(b.name if b.size == 1 else f"{b.name}_{k}", b.unit) for b in layout.blocks for k in range(b.size)]
 
 
 def write_results_csv(path, t_ns: np.ndarray, est, layout) -> Path:
@@ -732,6 +742,12 @@ def write_results_csv(path, t_ns: np.ndarray, est, layout) -> Path:
     if layout.has_clock:
         data["sigma_clock_bias"] = sig[:, layout.index("clock_bias")]
         data["sigma_clock_drift"] = sig[:, layout.index("clock_drift")]
+    labels = _block_labels(layout)
+    if labels and est.blocks is None:
+        raise ValueError("est: the layout has Gauss–Markov blocks but the estimates do not record them")
+    for j, (label, _) in enumerate(labels):
+        data[label] = est.blocks[:, j]
+        data[f"sigma_{label}"] = sig[:, layout.blocks_start + j]
     cols = results_columns(layout)
     header = ",".join(h for _, h, _ in cols)
     fmt = ",".join(f for _, _, f in cols)

@@ -1705,17 +1705,17 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
         father_cov0 = None
         if father_state and fbc is not None and fbc.t_valid.size:
             sig_f = config.los.bias_sigma_scale * np.sqrt(np.median(np.diagonal(fbc.cov, axis1=1, axis2=2), axis=0))
-            blocks.append(GaussMarkovBlock(FATHER_BIAS, 3, tuple(sig_f), config.los.bias_tau_s))
+            blocks.append(GaussMarkovBlock(FATHER_BIAS, 3, tuple(sig_f), config.los.bias_tau_s, unit="m"))
             father_cov0 = fbc.cov  # the one nearest to t0 is picked below
         baro_var0 = None
         if baro_state:
             sb, tau_b = baro_bias_model(flight, son, config.baro)
-            blocks.append(GaussMarkovBlock(BARO_BIAS, 1, sb, tau_b))
+            blocks.append(GaussMarkovBlock(BARO_BIAS, 1, sb, tau_b, unit="m"))
             baro_var0 = sb * sb
         if mag_state:
             sm = math.radians(config.mag.disturbance_sigma_deg)
             tau_m = config.mag.disturbance_tau_s if config.mag.disturbance_tau_s > 0.0 else None
-            blocks.append(GaussMarkovBlock(MAG_BIAS, 1, sm, tau_m))
+            blocks.append(GaussMarkovBlock(MAG_BIAS, 1, sm, tau_m, unit="rad"))
             P_blocks[MAG_BIAS] = sm * sm
         if config.pr.bias_states and prb.measurements:
             if config.pr.common_atmosphere:
@@ -1723,7 +1723,7 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
                     blocks.append(GaussMarkovBlock(name, 1, sg, config.pr.bias_tau_s))
                     P_blocks[name] = sg * sg
             for sv, sg in prb.bias_sigma_m.items():
-                blocks.append(GaussMarkovBlock(pr_bias_block(sv), 1, sg, config.pr.bias_tau_s))
+                blocks.append(GaussMarkovBlock(pr_bias_block(sv), 1, sg, config.pr.bias_tau_s, unit="m"))
                 P_blocks[pr_bias_block(sv)] = sg * sg
         layout = StateLayout.with_clock(blocks)
         if father_cov0 is not None:

@@ -489,6 +489,29 @@ def test_full_sky_needs_a_simulated_flight(fl):
         full_sky_flight(fake, "/nonexistent/never-written")
 
 
+def test_results_csv_carries_the_gauss_markov_states(runs, tmp_path):
+    """Every Gauss–Markov state (father, baro, magnetometer, iono/tropo, per-satellite biases)
+    is written with its unit and 1σ, equal to the run's own estimates."""
+    from coopnav.estimation.common import write_results_csv
+
+    r = runs["ins+los+pr2"]
+    lay = r.layout
+    assert lay.has_block("father_bias") and lay.has_block("baro_bias") and lay.has_block("mag_bias")
+    path = write_results_csv(tmp_path / "son.csv", r.t_ns, r.estimates, lay)
+    header = path.read_text().splitlines()[0].split(",")
+    data = np.genfromtxt(path, delimiter=",", skip_header=1)
+    col = {h.split(" [")[0].lstrip("#"): i for i, h in enumerate(header)}
+    for h in ("father_bias_0 [m]", "sigma_father_bias_2 [m]", "baro_bias [m]", "mag_bias [rad]",
+              "pr_iono_scale []"):
+        assert h in header
+    names = lay.labels()[lay.blocks_start:]
+    assert names and all(n in col and f"sigma_{n}" in col for n in names)
+    for j, n in enumerate(names):
+        np.testing.assert_allclose(data[:, col[n]], r.estimates.blocks[:, j], rtol=1e-5, atol=1e-9)
+        np.testing.assert_allclose(data[:, col[f"sigma_{n}"]], r.estimates.sigma[:, lay.blocks_start + j],
+                                   rtol=1e-5, atol=1e-12)
+
+
 def test_estimate_writes_results_and_rejects_bad_options(canyon):
     s = estimate(canyon, max_pseudoranges=2, los="truth")
     assert s["config"] == "ins+los+pr2" and s["case"] == "son"
