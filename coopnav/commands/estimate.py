@@ -33,7 +33,8 @@ def _common(p: argparse.ArgumentParser, compare: bool) -> None:
     p.add_argument("--seed", type=int, default=None,
                    help="seed of the synthetic noise (truth LOS, injected outliers); default: the flight's")
     p.add_argument("--converge-s", type=float, default=None, dest="converge_s",
-                   help="errors are counted from this long after the start, s (default 60)")
+                   help="errors are counted from this long after the start, s (default: 60 for the chief, "
+                        "0 (the whole flight) for the son)")
     p.add_argument("--engine", choices=("filterpy", "joseph"), default=None,
                    help="EKF update engine (default filterpy)")
     p.add_argument("--output-rate", type=float, default=None, dest="output_rate",

@@ -140,7 +140,7 @@ def register(subparsers) -> None:
                    help="LOS source (default: vision for a flight with frames, else truth labels + pixel noise)")
     s.add_argument("--seed", type=int, default=None, help="seed of the synthetic LOS noise (default: the flight's)")
     s.add_argument("--converge-s", type=float, default=None, dest="converge_s",
-                   help="errors counted from this long after the start, s (default 60)")
+                   help="errors counted from this long after the start, s (default: 60 for the chief, 0 for the son)")
     s.add_argument("--output-rate", type=float, default=None, dest="output_rate",
                    help="rate of the results CSV and error statistics, Hz (default 10)")
     s.add_argument("--engine", choices=("filterpy", "joseph"), default=None, help="EKF update engine")
