@@ -16,7 +16,9 @@ absolute times indicative):
    EKF.
 3. **Accuracy** (issue 7's acceptance) — ft1 and ft1-2dep (``los-cdgps``: heading RMSE) and
    canyon (``ins+los+pr2``: 3-D position RMSE) on seeds that are not the presets', EKF vs iSAM2
-   vs batch, with the checks ``batch ≤ ekf`` and ``isam2 ≤ 1.1 ekf``.
+   vs batch, with the checks ``batch ≤ ekf`` and ``isam2 ≤ 1.1 ekf``. On the canyon the EKF of
+   the checks is that of the graph's model (``son.NO_STATES``: no Gauss–Markov states, no
+   Doppler); the full son EKF is reported beside it (``ekf_full``).
 
 ``--speed`` / ``--accuracy`` run one part only (the JSON keeps the other part's last result);
 ``--seeds N`` (default 3, at most 5). Prints tables and writes ``benchmarks/out/bench_graph.json``.
@@ -124,7 +126,7 @@ def speed(tmp: Path) -> dict:
         rows[name] = {"wall_s": wall, "runtime_s": s["runtime_s"], "realtime_factor": s["realtime_factor"],
                       "heading_rmse_deg": s["heading_rmse_deg"], "keyframes": s.get("keyframes")}
     flc = _flight(tmp, "canyon", SON_SPEED_SEED)
-    cfs = sn._config_from_options("ins+los+pr2", {"los": "truth"}, flc)
+    cfs = sn.config_from_options("ins+los+pr2", {"los": "truth"}, flc)
     for name, fn in {"son ekf": lambda: sn.run_son(flc, cfs),
                      "son isam2 (1 Hz keyframes: camera)": lambda: gr.run_son(flc, cfs, "isam2")}.items():
         wall, s = _median_run(fn)
@@ -163,9 +165,12 @@ def accuracy(tmp: Path, n_seeds: int) -> dict:
         for seed in seeds[:n_seeds]:
             fl = _flight(tmp, preset, seed)
             if preset == "canyon":
-                cfg = sn._config_from_options("ins+los+pr2", {"los": "truth"}, fl)
-                runs = {"ekf": sn.run_son(fl, cfg), "isam2": gr.run_son(fl, cfg, "isam2"),
-                        "batch": gr.run_son(fl, cfg, "batch")}
+                cfg = sn.config_from_options("ins+los+pr2", {"los": "truth"}, fl)
+                # the graph solves the son model without the Gauss–Markov states and the Doppler
+                # (sn.NO_STATES): the checks compare it with the EKF of that model; the full EKF
+                # is reported beside it
+                runs = {"ekf": sn.run_son(fl, cfg.replace_flat(**sn.NO_STATES)), "isam2": gr.run_son(fl, cfg, "isam2"),
+                        "batch": gr.run_son(fl, cfg, "batch"), "ekf_full": sn.run_son(fl, cfg)}
                 key = "pos_rmse_m"
             else:
                 cfg = ch.config_from_options("los-cdgps", {"los": "truth"}, fl)
@@ -185,12 +190,15 @@ def accuracy(tmp: Path, n_seeds: int) -> dict:
             shutil_rmtree(fl.root)
     print("accuracy (los-cdgps heading RMSE deg for ft1/ft1-2dep, ins+los+pr2 3-D position RMSE m for canyon):",
           file=sys.stderr)
-    head = f"  {'preset':9s} {'seed':>5s} {'ekf':>9s} {'isam2':>9s} {'batch':>9s}  {'NEES ekf/isam2/batch':>22s}"
-    print(head + "  checks", file=sys.stderr)
+    head = (f"  {'preset':9s} {'seed':>5s} {'ekf':>9s} {'isam2':>9s} {'batch':>9s} {'ekf full':>9s}"
+            f"  {'NEES ekf/isam2/batch':>22s}")
+    print(head + "  checks  (son: ekf = the graph's model, sn.NO_STATES; ekf full = with the states)",
+          file=sys.stderr)
     for r in rows:
         k = r["metric"]
         nees = "/".join(f"{r[m]['nees_mean']:.1f}" for m in ("ekf", "isam2", "batch"))
-        print(f"  {r['preset']:9s} {r['seed']:5d} {r['ekf'][k]:9.4f} {r['isam2'][k]:9.4f} {r['batch'][k]:9.4f}  "
+        full = f"{r['ekf_full'][k]:9.4f}" if "ekf_full" in r else f"{'':9s}"
+        print(f"  {r['preset']:9s} {r['seed']:5d} {r['ekf'][k]:9.4f} {r['isam2'][k]:9.4f} {r['batch'][k]:9.4f} {full}  "
               f"{nees:>22s}  batch<=ekf {'ok' if r['batch_le_ekf'] else 'FAIL'}, "
               f"isam2<=1.1ekf {'ok' if r['isam2_within_10pct'] else 'FAIL'}", file=sys.stderr)
     return {"rows": rows, "all_pass": all(checks)}

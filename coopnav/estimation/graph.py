@@ -35,7 +35,7 @@ model (``CombinedImuFactor``; a Gauss–Markov τ in ``sensor.yaml`` is reported
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -228,72 +228,6 @@ def run_chief(flight_dir, config=None, method: str = "isam2", graph: GraphConfig
 # --------------------------------------------------------------------------------------- son
 
 
-def _son_inputs(flight, config, tracks):
-    """The son's measurement streams and initialisation, exactly as :func:`coopnav.estimation.son.run_son`
-    assembles them (same builders, same order, same filtering before ``t0``)."""
-    from coopnav.estimation import common as cm
-    from coopnav.estimation import son as sn
-    from filters.errorstate import StateLayout
-
-    son = sn._role(flight, "son", config.vehicle)
-    imu = cm.load_imu(flight, son)
-    fixes = cm.load_gnss_fixes(flight, son) if "gnss0" in flight.vehicle(son).sensors else None
-    ahrs = cm.ahrs_attitude(flight, son)
-    truth = cm.load_truth(flight, son)
-    env, ecef = cm.environment(flight)
-    need_father = config.use_los or config.init.mode != "fix"
-    father = sn._role(flight, "father", config.father) if need_father else None
-    if config.use_los and config.los.source == "vision" and tracks is None:
-        from coopnav.estimation.chief import vision_tracks
-
-        tracks = vision_tracks(flight.root)
-    layout = StateLayout.with_clock()
-    meas: list = []
-    arrival: list = []
-    fix_epochs = np.zeros(0, dtype=np.int64)
-    if config.use_fix and fixes is not None:
-        fx = cm.gnss_measurements(fixes)
-        meas += fx
-        arrival += [m.t for m in fx]
-        fix_epochs = fixes.t_ns
-    prb = sn.build_pseudoranges(flight, son, config.pr, skip_epochs_ns=fix_epochs)
-    meas += prb.measurements
-    arrival += [m.t for m in prb.measurements]
-    baro = sn.build_baro(flight, son, config.baro) if "baro0" in flight.vehicle(son).sensors else []
-    if config.use_baro:
-        if not baro:
-            raise ValueError(f"vehicle {son!r}: use_baro needs a baro0")
-        meas += baro
-        arrival += [m.t for m in baro]
-    n_mag = 0
-    if config.use_mag and "mag0" in flight.vehicle(son).sensors:
-        mags = cm.mag_headings(flight, son, sn._memory_capped_mag(config.mag, config.mag_memory_s), ahrs=ahrs)
-        meas += mags
-        arrival += [m.t for m in mags]
-        n_mag = len(mags)
-    los_cfg = config.los if config.use_los else replace(config.los, source="truth")
-    if father is not None and (config.use_los or config.init.mode != "fix"):
-        if not config.use_los and los_cfg.source == "truth" and "cam0" not in flight.vehicle(son).sensors:
-            los = sn.LosBuild([], np.zeros(0), {})
-        else:
-            los = sn.build_father_los(flight, son, father, imu, los_cfg, tracks=tracks)
-    else:
-        los = sn.LosBuild([], np.zeros(0), {})
-    if config.use_los:
-        meas += los.measurements
-        arr = np.concatenate([np.asarray(arrival, dtype=float), los.arrival])
-    else:
-        arr = np.asarray(arrival, dtype=float)
-    state0, P0, t0, init_info = sn.initial_son_state(flight, son, imu, ahrs, baro, los, config.init, layout, ecef,
-                                                     fixes=fixes)
-    keep = np.array([m.t >= t0 - 1e-9 for m in meas], dtype=bool)
-    meas = [m for m, k in zip(meas, keep) if k]
-    arr = arr[keep] if arr.size else arr
-    return {"son": son, "imu": imu, "truth": truth, "env": env, "ecef": ecef, "layout": layout, "meas": meas,
-            "arrival": arr, "prb": prb, "los": los, "n_mag": n_mag, "state0": state0, "P0": P0, "t0": t0,
-            "init": init_info}
-
-
 def run_son(flight_dir, config=None, method: str = "isam2", graph: GraphConfig = GraphConfig(), *, tracks=None):
     """The father/son problem as a factor graph.
 
@@ -321,49 +255,52 @@ def run_son(flight_dir, config=None, method: str = "isam2", graph: GraphConfig =
     with Stopwatch() as sw_load:
         flight = flight_dir if isinstance(flight_dir, Flight) else Flight.open(flight_dir)
     with Stopwatch() as sw_run:
-        d = _son_inputs(flight, config, tracks)
-        imu, layout, t0 = d["imu"], d["layout"], d["t0"]
+        # the same streams as the EKF, without the Gauss–Markov states and the Doppler the graph
+        # does not model (docs/graph.md)
+        d = sn.son_inputs(flight, config.replace_flat(**sn.NO_STATES), tracks=tracks)
+        imu, layout, t0 = d.imu, d.layout, d.t0
         clock = ClockNoise.from_allan(config.clock_h0, config.clock_h_minus2)
         t_out_ns = cm.output_times(imu, t0, config.output_rate_hz)
         t_out = t_out_ns * 1e-9
-        kf = keyframe_times(t0, keyframe_epochs(flight, d["son"], graph.keyframes), float(imu.t[-1]),
+        kf = keyframe_times(t0, keyframe_epochs(flight, d.son, graph.keyframes), float(imu.t[-1]),
                             graph.max_gap_s)
-        nav = _graph_parts(imu, d["env"], kf, graph, clock_noise=clock, ecef=d["ecef"])
-        run, est, counts, stats = _solve(nav, d["state0"], d["P0"], layout, d["meas"], d["arrival"], t_out, method,
+        nav = _graph_parts(imu, d.env, kf, graph, clock_noise=clock, ecef=d.ecef)
+        run, est, counts, stats = _solve(nav, d.state0, d.P0, layout, d.meas, d.arrival, t_out, method,
                                          graph, config.gate_prob, mag_until_los=False, clock_noise=clock)
+    wall = sw_run.wall - d.load.wall  # as the EKF: reading the flight's files is load_s
     t_start = float(imu.t[0]) + config.converge_s
-    metrics, series = sn._position_metrics(t_out_ns, est, d["truth"], layout, t_start)
+    metrics, series = sn._position_metrics(t_out_ns, est, d.truth, layout, t_start)
     duration = float(t_out[-1] - t_out[0]) if t_out.size else 0.0
 
     def c(kind, k):
         return int(counts.get(kind, {}).get(k, 0))
 
-    meas = d["meas"]
+    meas = d.meas
     summary = {
         **metrics,
         "los_used": c("los_father", "used"),
         "los_rejected": c("los_father", "rejected"),
         "pr_used": c("pr", "used"),
         "pr_rejected": c("pr", "rejected"),
-        "pr_available": d["prb"].available,
-        "pr_per_epoch": {str(k): v for k, v in d["prb"].per_epoch.items()},
+        "pr_available": d.prb.available,
+        "pr_per_epoch": {str(k): v for k, v in d.prb.per_epoch.items()},
         "baro_used": c("baro", "used"),
         "baro_rejected": c("baro", "rejected"),
         "mag_used": c("mag", "used"),
-        "mag_available": d["n_mag"],
+        "mag_available": d.n_mag,
         "fix_used": c("gnss_pos", "used"),
         "fix_measurements": sum(isinstance(m, GnssPosition | GnssVelocity) for m in meas),
-        "los_frames": d["los"].frames if config.use_los else {},
+        "los_frames": d.los.frames if config.use_los else {},
         "counts": counts,
         "late_replayed": 0,
         "too_late": dict(run.skipped),
-        "init": d["init"],
+        "init": d.init,
         "t0_s": t0,
         "converge_s": config.converge_s,
-        "runtime_s": sw_run.wall,
-        "realtime_factor": duration / sw_run.wall if sw_run.wall > 0 else float("inf"),
-        "cpu_s": sw_run.cpu,
-        "load_s": sw_load.wall,
+        "runtime_s": wall,
+        "realtime_factor": duration / wall if wall > 0 else float("inf"),
+        "cpu_s": sw_run.cpu - d.load.cpu,
+        "load_s": sw_load.wall + d.load.wall,
         "duration_s": duration,
         "config": config.name,
         "los": config.los.source if config.use_los else "none",
@@ -421,7 +358,7 @@ def runner(case: str, method: str, opts: dict | None = None):
 def _son_named(flight, name: str, opts: dict, method: str, graph: GraphConfig, tracks=None, twin_dir=None):
     from coopnav.estimation import son as sn
 
-    cfg = sn._config_from_options(name, opts, flight)
+    cfg = sn.config_from_options(name, opts, flight)
     if not cfg.full_sky:
         return run_son(flight, cfg, method, graph, tracks=tracks)
     import shutil

@@ -98,12 +98,15 @@ __all__ = [
     "CONFIGS",
     "METHODS",
     "SUMMARY_KEYS",
+    "NO_STATES",
+    "LEGACY",
     "PrConfig",
     "FatherLosConfig",
     "BaroConfig",
     "SonInitConfig",
     "SonConfig",
     "parse_config",
+    "config_from_options",
     "memory_inflation",
     "FatherBroadcasts",
     "read_father_broadcasts",
@@ -116,6 +119,8 @@ __all__ = [
     "initial_son_state",
     "father_iono_gain",
     "baro_bias_model",
+    "SonInputs",
+    "son_inputs",
     "SonRun",
     "run_son",
     "full_sky_flight",
@@ -187,8 +192,14 @@ def parse_config(name: str) -> dict:
 #: :meth:`SonConfig.from_name` overrides that give the filter of the first design (and of the
 #: factor graph, :func:`coopnav.estimation.graph.run_son`): near-constant errors as
 #: memory-inflated noise, no Doppler, no Gauss–Markov bias states (docs/son.md).
-LEGACY: dict = {"los_bias_state": False, "baro_bias_state": False, "pr_bias_states": False, "pr_doppler": False,
-                "mag_bias_state": False, "pr_iono_frac": 0.5}
+#: :meth:`SonConfig.replace_flat` overrides that turn off the Gauss–Markov states and the Doppler:
+#: the near-constant errors go back into the measurement noise, memory-inflated. The factor graph
+#: (:func:`coopnav.estimation.graph.run_son`) solves this model.
+NO_STATES: dict = {"los_bias_state": False, "baro_bias_state": False, "pr_bias_states": False, "pr_doppler": False,
+                   "mag_bias_state": False}
+#: The previous design of the filter (:data:`NO_STATES` with its Klobuchar residual figure), the
+#: benchmarks' peer.
+LEGACY: dict = {**NO_STATES, "pr_iono_frac": 0.5}
 
 CONFIGS: dict[str, dict] = {
     name: parse_config(name)
@@ -1614,26 +1625,79 @@ def _run_filter(ekf, new_filter, t_out, meas, arrival, t_last: float, config: So
     return Estimates(t=np.asarray(t_out, dtype=float).copy(), P=Ps, blocks=xb, **out), ekf, book
 
 
-def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonRun:
-    """Run the son filter over a flight.
+@dataclass(frozen=True, eq=False)
+class SonInputs:
+    """Everything :func:`run_son` (and the factor graph, :func:`coopnav.estimation.graph.run_son`)
+    feeds the filter: the flight's streams as measurements, the state layout with the
+    Gauss–Markov blocks the configuration asks for, and the initial state.
+
+    Attributes
+    ----------
+    flight : coopnav.io.Flight
+    son, father : str
+        Vehicle names (``father`` None when neither the LOS nor the father start needs it).
+    imu : coopnav.estimation.common.ImuData
+    fixes, ahrs, truth
+        The son's GNSS fixes, AHRS attitude and ground truth (None when absent).
+    env, ecef
+        Earth model and ECEF origin of :func:`coopnav.estimation.common.environment`.
+    meas : list
+        Measurements from ``t0`` on (pseudoranges and their rates, baro, magnetometer, LOS, fixes).
+    arrival : (len(meas),) s
+        When each is available to the filter (the LOS: when the broadcast after it arrived).
+    prb : PrBuild
+    n_mag : int
+        Magnetometer headings built.
+    los : LosBuild
+    broadcasts : FatherBroadcasts or None
+    layout : filters.errorstate.StateLayout
+    state0, P0, t0
+        Initial nominal state, error covariance and time (s).
+    init : dict
+        How the filter started (:func:`initial_son_state`).
+    load, build : coopnav.estimation.common.Stopwatch
+        Time spent reading the flight and building the streams (``runtime_s`` counts ``build``).
+    """
+
+    flight: object
+    son: str
+    father: str | None
+    imu: object
+    fixes: object
+    ahrs: object
+    truth: object
+    env: object
+    ecef: object
+    meas: list
+    arrival: np.ndarray
+    prb: PrBuild
+    n_mag: int
+    los: LosBuild
+    broadcasts: FatherBroadcasts | None
+    layout: object
+    state0: object
+    P0: np.ndarray
+    t0: float
+    init: dict
+    load: Stopwatch
+    build: Stopwatch
+
+
+def son_inputs(flight_dir, config: SonConfig, *, tracks=None) -> SonInputs:
+    """Read a flight and build the son's measurement streams, state layout and initial state
+    as ``config`` asks (see :class:`SonInputs`; the switches of :data:`NO_STATES` turn the
+    Gauss–Markov blocks and the Doppler off).
 
     Parameters
     ----------
     flight_dir : path-like or coopnav.io.Flight
-        For ``gnss-ins`` (``config.full_sky``) this must already be the full-sky flight
-        (:func:`full_sky_flight`); :func:`estimate` and :func:`compare` take care of it.
     config : SonConfig
     tracks : dict, optional
         Parsed ``track.csv`` for ``los.source == "vision"``.
-
-    Returns
-    -------
-    SonRun
     """
     from coopnav.estimation import common as cm
     from coopnav.io import Flight
-    from filters.errorstate import ClockNoise, ErrorStateEKF, GaussMarkovBlock, StateLayout
-    from filters.measurements import GnssPosition, GnssVelocity
+    from filters.errorstate import GaussMarkovBlock, StateLayout
     from filters.models.baro import BARO_BIAS
     from filters.models.los import FATHER_BIAS
     from filters.models.mag import MAG_BIAS
@@ -1653,7 +1717,7 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
             from coopnav.estimation.chief import vision_tracks
 
             tracks = vision_tracks(flight.root)
-    with Stopwatch() as sw_run:
+    with Stopwatch() as sw_build:
         meas: list = []
         arrival: list = []
         fix_epochs = np.zeros(0, dtype=np.int64)
@@ -1770,6 +1834,34 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
         keep = np.array([m.t >= t0 - 1e-9 for m in meas], dtype=bool)
         meas = [m for m, k in zip(meas, keep) if k]
         arr = arr[keep] if arr.size else arr
+    return SonInputs(flight, son, father, imu, fixes, ahrs, truth, env, ecef, meas, arr, prb, n_mag, los, fbc,
+                     layout, state0, P0, t0, init_info, sw_load, sw_build)
+
+
+def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonRun:
+    """Run the son filter over a flight.
+
+    Parameters
+    ----------
+    flight_dir : path-like or coopnav.io.Flight
+        For ``gnss-ins`` (``config.full_sky``) this must already be the full-sky flight
+        (:func:`full_sky_flight`); :func:`estimate` and :func:`compare` take care of it.
+    config : SonConfig
+    tracks : dict, optional
+        Parsed ``track.csv`` for ``los.source == "vision"``.
+
+    Returns
+    -------
+    SonRun
+    """
+    from coopnav.estimation import common as cm
+    from filters.errorstate import ClockNoise, ErrorStateEKF
+    from filters.measurements import GnssPosition, GnssVelocity
+
+    d = son_inputs(flight_dir, config, tracks=tracks)
+    imu, env, ecef, layout, meas, arr = d.imu, d.env, d.ecef, d.layout, d.meas, d.arrival
+    state0, P0, t0, truth, prb, los, n_mag, init_info = d.state0, d.P0, d.t0, d.truth, d.prb, d.los, d.n_mag, d.init
+    with Stopwatch() as sw_run:
         t_out_ns = cm.output_times(imu, t0, config.output_rate_hz)
         clock_noise = ClockNoise.from_allan(config.clock_h0, config.clock_h_minus2)
 
@@ -1793,6 +1885,7 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
         return int(counts.get(kind, {}).get(k, 0))
 
     n_pr_fix = sum(isinstance(m, GnssPosition | GnssVelocity) for m in meas)
+    wall = d.build.wall + sw_run.wall  # building the streams + filtering (reading the files is load_s)
     summary = {
         **metrics,
         "los_used": c("los_father", "used"),
@@ -1816,10 +1909,10 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
         "init": init_info,
         "t0_s": t0,
         "converge_s": config.converge_s,
-        "runtime_s": sw_run.wall,
-        "realtime_factor": duration / sw_run.wall if sw_run.wall > 0 else float("inf"),
-        "cpu_s": sw_run.cpu,
-        "load_s": sw_load.wall,
+        "runtime_s": wall,
+        "realtime_factor": duration / wall if wall > 0 else float("inf"),
+        "cpu_s": d.build.cpu + sw_run.cpu,
+        "load_s": d.load.wall,
         "duration_s": duration,
         "config": config.name,
         "los": config.los.source if config.use_los else "none",
@@ -2004,7 +2097,24 @@ def full_sky_flight(flight, out, *, elevation_mask_deg: float | None = None) -> 
 # ------------------------------------------------------------------------------ CLI glue
 
 
-def _config_from_options(name: str, opts: dict, flight) -> SonConfig:
+def config_from_options(name: str, opts: dict, flight) -> SonConfig:
+    """The :class:`SonConfig` of a named configuration and the CLI options (``estimate``,
+    ``compare``, ``run``, the graph case and the benchmarks share it).
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`CONFIGS`.
+    opts : dict
+        CLI options: ``los`` (None/"auto": vision for a flight with images, else truth),
+        ``seed`` (default: the flight's), ``pixel_sigma``, ``engine``, ``gate_prob``,
+        ``output_rate``, ``converge_s``, ``no_baro``, ``no_mag``, ``use_fix``, ``init``.
+    flight : coopnav.io.Flight
+
+    Returns
+    -------
+    SonConfig
+    """
     los_source = opts.get("los")
     if los_source in (None, "auto"):
         los_source = "vision" if flight.meta.images else "truth"
@@ -2051,7 +2161,7 @@ def _estimate_config_name(opts: dict) -> str:
 
 
 def _run_named(flight, name: str, opts: dict, tracks=None, twin_dir=None) -> SonRun:
-    cfg = _config_from_options(name, opts, flight)
+    cfg = config_from_options(name, opts, flight)
     if not cfg.full_sky:
         return run_son(flight, cfg, tracks=tracks)
     import shutil

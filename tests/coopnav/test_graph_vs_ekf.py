@@ -42,10 +42,11 @@ def chief_runs(sim_flight):
 def son_runs(sim_flight):
     path = sim_flight("canyon", SON_SEED, duration_s=90.0)
     flight = Flight.open(path)
-    cfg = sn._config_from_options("ins+los+pr2", {"los": "truth"}, flight)
-    # the graph carries the son's first model (sn.LEGACY: no Doppler, no Gauss–Markov bias
-    # states); the EKF of the same model is its like-for-like peer, the full EKF is kept apart
-    legacy = cfg.replace_flat(**sn.LEGACY)
+    cfg = sn.config_from_options("ins+los+pr2", {"los": "truth"}, flight)
+    # the graph solves the son's model without the Gauss–Markov bias states and the Doppler
+    # (sn.NO_STATES, built by the same sn.son_inputs); the EKF of that model is its
+    # like-for-like peer, the full EKF is kept apart
+    legacy = cfg.replace_flat(**sn.NO_STATES)
     return path, {"ekf": sn.run_son(flight, legacy), "ekf_full": sn.run_son(flight, cfg),
                   "isam2": gr.run_son(flight, cfg, "isam2"), "batch": gr.run_son(flight, cfg, "batch")}
 
