@@ -255,8 +255,8 @@ def run_son(flight_dir, config=None, method: str = "isam2", graph: GraphConfig =
     with Stopwatch() as sw_load:
         flight = flight_dir if isinstance(flight_dir, Flight) else Flight.open(flight_dir)
     with Stopwatch() as sw_run:
-        # the same streams as the EKF, without the Gauss–Markov states and the Doppler the graph
-        # does not model (docs/graph.md)
+        # the same streams as the EKF, without the Gauss–Markov states the graph does not model
+        # (docs/graph.md)
         d = sn.son_inputs(flight, config.replace_flat(**sn.NO_STATES), tracks=tracks)
         imu, layout, t0 = d.imu, d.layout, d.t0
         clock = ClockNoise.from_allan(config.clock_h0, config.clock_h_minus2)

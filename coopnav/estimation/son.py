@@ -192,14 +192,14 @@ def parse_config(name: str) -> dict:
 #: :meth:`SonConfig.from_name` overrides that give the filter of the first design (and of the
 #: factor graph, :func:`coopnav.estimation.graph.run_son`): near-constant errors as
 #: memory-inflated noise, no Doppler, no Gauss–Markov bias states (docs/son.md).
-#: :meth:`SonConfig.replace_flat` overrides that turn off the Gauss–Markov states and the Doppler:
-#: the near-constant errors go back into the measurement noise, memory-inflated. The factor graph
-#: (:func:`coopnav.estimation.graph.run_son`) solves this model.
-NO_STATES: dict = {"los_bias_state": False, "baro_bias_state": False, "pr_bias_states": False, "pr_doppler": False,
+#: :meth:`SonConfig.replace_flat` overrides that turn off the Gauss–Markov states: the
+#: near-constant errors go back into the measurement noise, memory-inflated. The factor graph
+#: (:func:`coopnav.estimation.graph.run_son`) solves this model (with the Doppler).
+NO_STATES: dict = {"los_bias_state": False, "baro_bias_state": False, "pr_bias_states": False,
                    "mag_bias_state": False}
-#: The previous design of the filter (:data:`NO_STATES` with its Klobuchar residual figure), the
-#: benchmarks' peer.
-LEGACY: dict = {**NO_STATES, "pr_iono_frac": 0.5}
+#: The previous design of the filter (:data:`NO_STATES`, no Doppler, its Klobuchar residual
+#: figure), the benchmarks' peer.
+LEGACY: dict = {**NO_STATES, "pr_doppler": False, "pr_iono_frac": 0.5}
 
 CONFIGS: dict[str, dict] = {
     name: parse_config(name)

@@ -64,6 +64,7 @@ from filters.measurements import (
     MagHeading,
     Pseudorange,
 )
+from filters.models.doppler import PseudorangeRate
 
 __all__ = ["keyframe_times", "ImuSeries", "GraphOptions", "NavGraph", "KeyframeEstimate"]
 
@@ -469,6 +470,11 @@ class NavGraph:
             if not self.has_clock or self.ecef is None:
                 raise ValueError("meas: a pseudorange needs the clock states (clock_noise) and ecef")
             return fac.pseudorange_factor(meas, anchor, e, self.ecef.C_en, self.ecef.p_e0, **kw)
+        if isinstance(meas, PseudorangeRate):
+            if not self.has_clock or self.ecef is None:
+                raise ValueError("meas: a pseudorange rate needs the clock states (clock_noise) and ecef")
+            w_ib, _ = self.imu.sample(meas.t)
+            return fac.pseudorange_rate_factor(meas, anchor, e, self.ecef, w_ib, **kw)
         raise ValueError(f"meas: no graph factor for {type(meas).__name__}")
 
     # --------------------------------------------------------------------------- estimates

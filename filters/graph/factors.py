@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import gtsam
 import numpy as np
@@ -48,7 +49,10 @@ from gtsam.symbol_shorthand import B, X
 from gtsam.symbol_shorthand import V as VEL
 from scipy.stats import chi2
 
+from filters.errorstate import StateLayout
 from filters.measurements import tangent_basis
+from filters.models import ModelContext
+from filters.models.doppler import pseudorange_rate
 from filters.models.mag import wrap_angle
 from filters.models.pseudorange import C_LIGHT, OMEGA_IE
 
@@ -413,6 +417,54 @@ def pseudorange_residual(R, p, clock_s, meas, C_en, p_e0):
     return np.array([rho - meas.rho_m]), J9, C_LIGHT
 
 
+class _RateState(NamedTuple):
+    """The nominal-state fields :func:`filters.models.doppler.pseudorange_rate` reads."""
+
+    C_nb: np.ndarray
+    p_n: np.ndarray
+    v_n: np.ndarray
+    clock_drift_mps: float
+
+
+_RATE_LAYOUT = StateLayout.with_clock()
+
+
+def pseudorange_rate_residual(R, p, v, drift, meas, ecef, w_ib_b):
+    """Pseudorange rate (Doppler): the EKF's model :func:`filters.models.doppler.pseudorange_rate`
+    itself (prediction and Jacobian), on the graph's tangent (``∂e/∂ω_b = H_θ R`` …) and with
+    the clock drift in s/s.
+
+    Parameters
+    ----------
+    R : ndarray, shape (3, 3)
+    p, v : ndarray, shape (3,)
+    drift : float
+        Receiver clock drift, s/s.
+    meas : filters.models.doppler.PseudorangeRate
+    ecef : filters.models.pseudorange.EcefOrigin
+    w_ib_b : ndarray, shape (3,)
+        Raw gyro at the measurement time, rad/s (the antenna's lever-arm velocity; the model
+        neglects the gyro bias there, 2e-4 m/s).
+
+    Returns
+    -------
+    e : ndarray, shape (1,)
+        m/s.
+    J9 : ndarray, shape (1, 9)
+    J_drift : float
+        ``∂e/∂drift`` = c, m/s.
+    """
+    st = _RateState(np.asarray(R, dtype=float), np.asarray(p, dtype=float), np.asarray(v, dtype=float),
+                    C_LIGHT * float(drift))
+    lin = pseudorange_rate(st, meas, _RATE_LAYOUT, ModelContext(np.asarray(w_ib_b, dtype=float), np.zeros(3), ecef))
+    H = lin.H[:, :9]  # δp_n, δv_n, δθ_n
+    J9 = np.zeros((1, 9))
+    J9[:, 0:3] = H[:, _RATE_LAYOUT.att] @ R
+    J9[:, 3:6] = H[:, _RATE_LAYOUT.p] @ R
+    J9[:, 6:9] = H[:, _RATE_LAYOUT.v] @ R
+    return -lin.y, J9, C_LIGHT
+
+
 # ----------------------------------------------------------------------------------- factors
 
 
@@ -453,20 +505,25 @@ def _nav_keys(k: int):
 
 
 def _custom(noise, anchor: Anchor, residual, *, use_v: bool = False, use_b: bool = False,
-            clock: bool = False):
-    """CustomFactor around ``residual(R, p, v, b, clock_s) -> (e, J9, J_b(…, 6) | None,
-    J_clk(…, 1) | None)`` evaluated at the measurement time (see the module docstring)."""
+            clock: bool = False, drift: bool = False):
+    """CustomFactor around ``residual(R, p, v, b, c) -> (e, J9, J_b(…, 6) | None,
+    J_c(…, 1) | None)`` evaluated at the measurement time (see the module docstring). ``c`` is
+    the clock bias at the measurement time (s) with ``clock``, the clock drift (s/s) with
+    ``drift`` (constant between keyframes in the clock model), else 0."""
+    if clock and drift:
+        raise ValueError("_custom: a residual takes the clock bias or the drift, not both")
     kx, kv, kb = _nav_keys(anchor.k)
     kc, kd = clock_key(anchor.k), drift_key(anchor.k)
+    kcd = kc if clock else kd
     if anchor.pim is None:
-        keys = [kx] + ([kv] if use_v else []) + ([kb] if use_b else []) + ([kc] if clock else [])
+        keys = [kx] + ([kv] if use_v else []) + ([kb] if use_b else []) + ([kcd] if clock or drift else [])
 
         def error(this, values, H):
             pose = values.atPose3(kx)
             R = pose.rotation().matrix()
             v = values.atVector(kv) if use_v else None
             b = values.atConstantBias(kb).vector() if use_b else None
-            c = values.atDouble(kc) if clock else 0.0
+            c = values.atDouble(kcd) if clock or drift else 0.0
             e, J9, Jb, Jc = residual(R, pose.translation(), v, b, c)
             if H is not None:
                 H[0] = J9[:, 0:6]
@@ -477,20 +534,23 @@ def _custom(noise, anchor: Anchor, residual, *, use_v: bool = False, use_b: bool
                 if use_b:
                     H[i] = Jb
                     i += 1
-                if clock:
+                if clock or drift:
                     H[i] = Jc
             return e
 
         return gtsam.CustomFactor(noise, keys, error)
 
     pim, tau = anchor.pim, float(anchor.tau)
-    keys = [kx, kv, kb] + ([kc, kd] if clock else [])
+    keys = [kx, kv, kb] + ([kc, kd] if clock else []) + ([kd] if drift else [])
 
     def error_offset(this, values, H):
         pose = values.atPose3(kx)
         v_k = values.atVector(kv)
         bias = values.atConstantBias(kb)
-        c = values.atDouble(kc) + tau * values.atDouble(kd) if clock else 0.0
+        if clock:
+            c = values.atDouble(kc) + tau * values.atDouble(kd)
+        else:
+            c = values.atDouble(kd) if drift else 0.0
         rot = pose.rotation()
         H1 = np.zeros((9, 9), order="F")
         H2 = np.zeros((9, 6), order="F")
@@ -505,6 +565,8 @@ def _custom(noise, anchor: Anchor, residual, *, use_v: bool = False, use_b: bool
             if clock:
                 H[3] = Jc
                 H[4] = Jc * tau
+            if drift:
+                H[3] = Jc
         return e
 
     return gtsam.CustomFactor(noise, keys, error_offset)
@@ -697,6 +759,44 @@ def pseudorange_factor(meas, anchor: Anchor, estimate, C_en, p_e0, robust: str =
         return e, J, None, np.array([[Jc]])
 
     return _finish("pr", meas.sv_id, anchor, meas, cov, J9, res, robust, prob, clock=True)
+
+
+def pseudorange_rate_factor(meas, anchor: Anchor, estimate, ecef, w_ib_b, robust: str = "huber",
+                            prob: float = 0.99):
+    """Factor of a :class:`~filters.models.doppler.PseudorangeRate` (keys ``X, V`` and the drift
+    ``D`` at a keyframe; ``X, V, B, D`` between keyframes).
+
+    Parameters
+    ----------
+    meas : filters.models.doppler.PseudorangeRate
+    anchor : Anchor
+    estimate : tuple
+        As :func:`chief_los_factor`.
+    ecef : filters.models.pseudorange.EcefOrigin
+    w_ib_b : array_like, shape (3,)
+        Raw gyro at the measurement time, rad/s.
+    robust, prob : see :func:`noise_model`
+
+    Returns
+    -------
+    MeasurementFactor
+        Kind ``prr`` (the EKF's).
+    """
+    w = np.array(w_ib_b, dtype=float)
+    cov = np.array([[meas.sigma_mps**2]])
+    Rk, pk, vk, bias = estimate
+    if anchor.pim is None:
+        R, p, v = Rk, pk, vk
+    else:
+        nav = anchor.pim.predict(gtsam.NavState(gtsam.Rot3(Rk), pk, vk), bias)
+        R, p, v = nav.attitude().matrix(), nav.position(), nav.velocity()
+    _, J9, _ = pseudorange_rate_residual(R, p, v, 0.0, meas, ecef, w)
+
+    def res(R, p, v, b, d):
+        e, J, Jd = pseudorange_rate_residual(R, p, v, d, meas, ecef, w)
+        return e, J, None, np.array([[Jd]])
+
+    return _finish("prr", meas.sv_id, anchor, meas, cov, J9, res, robust, prob, use_v=True, drift=True)
 
 
 def clock_factor(k0: int, k1: int, dt: float, q_bias_s2: float, q_drift_s2: float):

@@ -30,7 +30,7 @@ from filters.measurements import (  # noqa: E402
     MagHeading,
     Pseudorange,
 )
-from filters.models import ModelContext, baro, gnss, los, mag, pseudorange  # noqa: E402
+from filters.models import ModelContext, baro, doppler, gnss, los, mag, pseudorange  # noqa: E402
 
 ENV = environment()
 ECEF = ecef_origin()
@@ -73,7 +73,16 @@ def _measurements(rng, R, p):
                                   lever_arm_b=rng.normal(0, 0.3, 3)),
         "pr": Pseudorange(0.0, "G05", rng_geo + 30.0, sat, 12.0, 3.0, 2.4, 3.0, lever_arm_b=rng.normal(0, 0.5, 3)),
         "baro": BaroAltitude(0.0, -p[2] + 121.0, 1.0, offset=120.0),
+        # a satellite moving at 3.9 km/s across the line of sight, the receiver's rate 0.3 m/s off
+        "prr": doppler.PseudorangeRate(0.0, "G05", float((sat - ECEF.p_e0) @ _sat_velocity(sat) / rng_geo) + 0.3,
+                                       sat, _sat_velocity(sat), 0.01, 0.05, lever_arm_b=rng.normal(0, 0.5, 3)),
     }
+
+
+def _sat_velocity(sat):
+    """A circular-orbit velocity (m/s) perpendicular to the satellite's radius."""
+    t = np.cross(sat, [0.0, 0.0, 1.0])
+    return 3.87e3 * t / np.linalg.norm(t)
 
 
 def _residual(kind, meas, R, p, v, b_g, w_ib, clock_s):
@@ -94,10 +103,13 @@ def _residual(kind, meas, R, p, v, b_g, w_ib, clock_s):
     if kind == "pr":
         e, J, Jc = fac.pseudorange_residual(R, p, clock_s, meas, ECEF.C_en, ECEF.p_e0)
         return e, J, None, Jc
+    if kind == "prr":  # clock_s is the drift (s/s) here
+        e, J, Jd = fac.pseudorange_rate_residual(R, p, v, clock_s, meas, ECEF, w_ib)
+        return e, J, None, Jd
     raise AssertionError(kind)
 
 
-KINDS = ("los", "los_father", "mag", "baro", "gnss_pos", "gnss_vel", "pr")
+KINDS = ("los", "los_father", "mag", "baro", "gnss_pos", "gnss_vel", "pr", "prr")
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -136,11 +148,13 @@ def test_residuals_agree_with_the_ekf_models(kind):
     R, p, v = _state(rng)
     b_g, w_ib = rng.normal(0, 1e-3, 3), rng.normal(0, 0.5, 3)
     meas = _measurements(rng, R, p)[kind]
-    st = NavState.from_dcm(p_n=p, v_n=v, C_nb=R, b_g=b_g, clock_bias_m=150.0)
+    st = NavState.from_dcm(p_n=p, v_n=v, C_nb=R, b_g=b_g, clock_bias_m=150.0, clock_drift_mps=0.8)
     model = {"los": los.chief_los, "los_father": los.father_los, "mag": mag.heading, "baro": baro.altitude,
-             "gnss_pos": gnss.position, "gnss_vel": gnss.velocity, "pr": pseudorange.pseudorange}[kind]
+             "gnss_pos": gnss.position, "gnss_vel": gnss.velocity, "pr": pseudorange.pseudorange,
+             "prr": doppler.pseudorange_rate}[kind]
     lin = model(st, meas, LAYOUT, ModelContext(w_ib, ENV.w_ie_n, ECEF))
-    e, J9, Jb, _ = _residual(kind, meas, R, p, v, b_g, w_ib, 150.0 / fac.C_LIGHT)
+    clk = (0.8 if kind == "prr" else 150.0) / fac.C_LIGHT
+    e, J9, Jb, _ = _residual(kind, meas, R, p, v, b_g, w_ib, clk)
     np.testing.assert_allclose(e, -lin.y, atol=1e-9)
     H = lin.H  # the EKF residual is y = z ⊖ h and H = −∂y/∂δx = ∂e/∂δx
     np.testing.assert_allclose(J9[:, 0:3], H[:, LAYOUT.att] @ R, atol=1e-9)
@@ -226,7 +240,8 @@ def test_factor_jacobians_through_gtsam(kind, offset):
     est = nav.estimate_from(vals, 0)
     mf = nav.measurement_factor(meas, est)
     assert mf.kind == kind and mf.k == 0
-    n_keys = {"gnss_vel": 3, "pr": 2}.get(kind, 1) if not offset else (5 if kind == "pr" else 3)
+    n_keys = ({"gnss_vel": 3, "pr": 2, "prr": 3}.get(kind, 1) if not offset
+              else {"pr": 5, "prr": 4}.get(kind, 3))
     assert len(mf.factor.keys()) == n_keys
     eps = {"x": 1e-6, "v": 1e-6, "b": 1e-6, "c": 1e-12, "d": 1e-11}
     if kind == "pr":  # a 2e7 m range: steps large enough to beat its rounding (4e-9 m)
