@@ -1686,7 +1686,7 @@ class SonInputs:
 def son_inputs(flight_dir, config: SonConfig, *, tracks=None) -> SonInputs:
     """Read a flight and build the son's measurement streams, state layout and initial state
     as ``config`` asks (see :class:`SonInputs`; the switches of :data:`NO_STATES` turn the
-    Gauss–Markov blocks and the Doppler off).
+    Gauss–Markov blocks off).
 
     Parameters
     ----------
