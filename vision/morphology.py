@@ -310,8 +310,6 @@ def morphological_detect(
     hat_shape: str = "rect",
     prefer_uv: tuple[float, float] | None = None,
     prefer_px: float = 0.0,
-    gate_uv: tuple[float, float] | None = None,
-    gate_px: float = 0.0,
 ) -> BlobResult:
     """Search one target by morphological filtering inside a window.
 
@@ -461,12 +459,6 @@ def morphological_detect(
         cands.append((lab, cu_l, cv_l))
     if not cands:
         return _fail("mf_none", pol_used, 0, thr)
-    if gate_uv is not None and gate_px > 0:
-        near = [c for c in cands
-                if (c[1] - gate_uv[0]) ** 2 + (c[2] - gate_uv[1]) ** 2 <= gate_px**2]
-        if not near:
-            return _fail("mf_gated", pol_used, len(cands), thr)
-        cands = near
     if len(cands) > 1 and prefer_uv is not None and prefer_px > 0:
         # Several blobs, but an independent cue (the TM-inside peak, below its threshold)
         # points at one of them: keep the candidates that agree with it.

@@ -31,7 +31,6 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "bh_stats": BH_STATS,
     "tm_prefilter": TM_PREFILTERS,
     "hat_shape": HAT_SHAPES,
-    "mf_gate_mode": ("drop", "reject"),
 }
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
@@ -293,14 +292,6 @@ class TrackerParams:
         ``mf_verify_min`` tests only candidates whose peak is below this many σ_BH above the
         background (beyond the paper): a strongly salient blob is taken without it. 0
         (default): every candidate is tested.
-    mf_gate_px : float
-        Motion-consistency gate of the morphological filter, px (beyond the paper; 0 = off).
-        A candidate farther than this from the gate centre (the tracking prediction, see
-        ``tr_innov_carry``) is dropped before the "exactly one candidate" rule. PLACEHOLDER.
-    mf_gate_mode : str
-        PLACEHOLDER (experiment).
-    tr_innov_carry : float
-        PLACEHOLDER.
 
     Metrics
     -------
@@ -362,10 +353,6 @@ class TrackerParams:
     mf_verify_min: float = -1.0
     mf_verify_snr: float = 0.0
     tm_unique: bool = True
-    mf_gate_px: float = 0.0
-    mf_gate_mode: str = "drop"
-    tr_innov_carry: float = 0.0
-    mf_gate_grow: bool = False
     tau_pix: float = 10.0
 
     def __post_init__(self) -> None:
@@ -399,8 +386,7 @@ class TrackerParams:
         non_negative = ("W_out_scale", "mf_min_snr", "mf_merge_px", "mf_min_blob_px",
                         "mf_min_blob_frac", "bh_sigma_floor", "tm_cov_floor_px",
                         "mf_cov_floor_px", "recenter_max_px", "scale_tol", "recenter_deadband_px",
-                        "assoc_memory_s", "mf_tm_agree_px", "det_mf_agree_px", "mf_verify_snr",
-                        "mf_gate_px", "tr_innov_carry")
+                        "assoc_memory_s", "mf_tm_agree_px", "det_mf_agree_px", "mf_verify_snr")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")

@@ -281,7 +281,6 @@ class TrackState:
     corner_ref: tuple = (0.0, 0.0)
     anchor: np.ndarray | None = None
     anchor_range_m: float = _NAN
-    innov: tuple = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -870,20 +869,6 @@ def _mf_verify(state: TrackState, frame: _Frame, b, tpl, range_m: float, exp_wh,
     return replace(b, ok=False, reason="mf_unverified")
 
 
-def _mf_gate(state: TrackState, u_pr: float, v_pr: float, params: TrackerParams):
-    """Centre and radius of the MF motion-consistency gate, px (``mf_gate_px``), or (None, 0)."""
-    if params.mf_gate_px <= 0 or not (np.isfinite(u_pr) and np.isfinite(v_pr)):
-        return None, 0.0
-    cu, cv = u_pr, v_pr
-    if state.n_fail == 0:
-        cu += params.tr_innov_carry * state.innov[0]
-        cv += params.tr_innov_carry * state.innov[1]
-    r = params.mf_gate_px
-    if params.mf_gate_grow:
-        r *= float(np.sqrt(1.0 + state.n_fail))
-    return (cu, cv), r
-
-
 def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
            params: TrackerParams, exclude=()) -> tuple[TrackState, TrackResult]:
     steps: list[str] = []
@@ -1006,7 +991,6 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
             if (m.ok and last_reason == "below_threshold" and not m.at_image_border
                     and m.score >= params.mf_tm_agree_min):
                 prefer = m.uv
-            gate_uv, gate_px = _mf_gate(state, u_pr, v_pr, params)
             b = morphological_detect(
                 frame.image, bounds, exp_wh, n_bh=params.n_BH, polarity=params.polarity,
                 template=tpl, stats=params.bh_stats, se_scale=params.se_scale,
@@ -1015,11 +999,7 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                 sigma_floor=params.bh_sigma_floor, valid_mask=frame.valid_mask,
                 cov_scale=params.mf_cov_scale, cov_floor_px=params.mf_cov_floor_px,
                 exclude=exclude, min_snr=params.mf_min_snr, hat_shape=params.hat_shape,
-                prefer_uv=prefer, prefer_px=params.mf_tm_agree_px,
-                gate_uv=gate_uv if params.mf_gate_mode == "drop" else None, gate_px=gate_px)
-            if (b.ok and gate_uv is not None and params.mf_gate_mode == "reject"
-                    and np.hypot(b.uv[0] - gate_uv[0], b.uv[1] - gate_uv[1]) > gate_px):
-                b = replace(b, ok=False, reason="mf_gated")
+                prefer_uv=prefer, prefer_px=params.mf_tm_agree_px)
             # (mf_verify_snr: a blob salient enough is taken without the resemblance test.)
             if b.ok and params.mf_verify_min > -1.0 and (params.mf_verify_snr <= 0
                                                           or b.snr < params.mf_verify_snr):
@@ -1102,8 +1082,7 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
         method, uv, cov, score, snr, updated, src, src_range = result
         res = _measurement(frame, name, "tracked", method, uv, cov, score, detail, u_pr, v_pr,
                            range_m, updated, snr)
-        innov = (float(uv[0]) - u_pr, float(uv[1]) - v_pr)
-        new = replace(state, innov=innov if np.all(np.isfinite(innov)) else (0.0, 0.0), template=tpl, template_range_m=tpl_range, template_src=src,
+        new = replace(state, template=tpl, template_range_m=tpl_range, template_src=src,
                       template_src_range_m=src_range, los_c=res.los_c, C_nb=_ro(frame.C_nb),
                       t=frame.t, rho_n=_ro(rho) if rho is not None else state.rho_n,
                       range_m=range_m, n_fail=0, n_upd=state.n_upd + int(updated),
