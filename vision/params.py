@@ -292,6 +292,24 @@ class TrackerParams:
         ``mf_verify_min`` tests only candidates whose peak is below this many σ_BH above the
         background (beyond the paper): a strongly salient blob is taken without it. 0
         (default): every candidate is tested.
+    mf_gate_px : float
+        Motion-consistency gate of the morphological filter, px (beyond the paper; 0 = off).
+        A candidate farther than this from the tracking prediction (eq. 4 with
+        ``tr_relative_motion``) is accepted only if its peak is at least ``mf_gate_snr`` σ_BH
+        above the background, else refused (``mf_gated``; :func:`vision.tracker._mf_gate`),
+        and TM-outside follows. The filter takes the single blob of the 50×50 window wherever
+        it lies, and over terrain, cloud edges and glare such blobs are clutter of the
+        target's size just above the thresholds, which the track then follows frame after
+        frame. 18 px: the 95th percentile of the distance of the correct measurements from
+        the prediction (per-axis σ 5–8 px; simulated ft1–ft3, seeds 7701–7706); there the
+        first MF fix of 83 % of the wrong-detection runs lay beyond 15 px. Measured (§8.0.1 of
+        docs/vision.md): FA+WD ft2 mean 3.28 → 1.48 %, ft3 1.66 → 1.09 %, ft1 0.59 →
+        0.50 %, CD −0.4 / −0.2 / 0 points.
+    mf_gate_snr : float
+        ``mf_gate_px`` spares candidates at least this salient, σ_BH (beyond the paper). Of
+        the MF fixes beyond 18 px from the prediction, 86 % of the correct ones peaked at ≥ 20
+        σ (a dark target against sky, after a manoeuvre the prediction missed), 83 % of the
+        wrong ones below it (clutter just above ``mf_min_snr`` = 12).
 
     Metrics
     -------
@@ -353,6 +371,8 @@ class TrackerParams:
     mf_verify_min: float = -1.0
     mf_verify_snr: float = 0.0
     tm_unique: bool = True
+    mf_gate_px: float = 18.0
+    mf_gate_snr: float = 20.0
     tau_pix: float = 10.0
 
     def __post_init__(self) -> None:
@@ -386,7 +406,8 @@ class TrackerParams:
         non_negative = ("W_out_scale", "mf_min_snr", "mf_merge_px", "mf_min_blob_px",
                         "mf_min_blob_frac", "bh_sigma_floor", "tm_cov_floor_px",
                         "mf_cov_floor_px", "recenter_max_px", "scale_tol", "recenter_deadband_px",
-                        "assoc_memory_s", "mf_tm_agree_px", "det_mf_agree_px", "mf_verify_snr")
+                        "assoc_memory_s", "mf_tm_agree_px", "det_mf_agree_px", "mf_verify_snr",
+                        "mf_gate_px", "mf_gate_snr")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")

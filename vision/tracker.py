@@ -29,6 +29,8 @@ and a ``reason``; nothing in a frame's data raises. Reasons:
 ``mf_none``, ``mf_ambiguous``  no / several morphological candidates
 ``mf_unverified``          the single candidate does not resemble the target
                            (``mf_verify_min``, :func:`_mf_verify`)
+``mf_gated``               the single candidate is faint and far from the prediction
+                           (``mf_gate_px``, ``mf_gate_snr``, :func:`_mf_gate`)
 ``tm_ambiguous``           a second NCC peak, beyond one target size from the best, also passes
                            the threshold (``tm_unique``: the template fits a ridge or a
                            look-alike as well as the target)
@@ -869,6 +871,46 @@ def _mf_verify(state: TrackState, frame: _Frame, b, tpl, range_m: float, exp_wh,
     return replace(b, ok=False, reason="mf_unverified")
 
 
+def _mf_gate(b, u_pr: float, v_pr: float, params: TrackerParams, steps: list):
+    """``mf_gate_px``: refuse a faint morphological candidate far from the prediction.
+
+    The filter of Section 4.2.2 accepts the one compact blob of the 50×50 window wherever it
+    lies in it, and a blob taken for the target moves the track there; over terrain, cloud
+    edges and sun glare the filter finds clutter of the target's size just above its
+    thresholds, and the next frames follow the clutter (chains of wrong MF fixes). The
+    velocity-aided eq. (4) prediction is good to 5–8 px (1σ per axis on the simulated
+    flights), so the target's blob lies near it; clutter is spread over the whole window.
+    A blob farther than ``mf_gate_px`` from the prediction is therefore taken only if it is
+    salient, its peak at least ``mf_gate_snr`` σ_BH above the background (a target in front
+    of sky, seen after a fast manoeuvre); else it is refused (``mf_gated``) and TM-outside
+    follows, as after any MF failure.
+
+    Parameters
+    ----------
+    b : BlobResult
+        The morphological filter's accepted candidate (``b.ok``): centroid ``uv``, px, and
+        ``snr``, its peak above the background in σ_BH.
+    u_pr, v_pr : float
+        Tracking prediction (the window centre), px; NaN: no gate.
+    params : TrackerParams
+        ``mf_gate_px`` (px) and ``mf_gate_snr`` (σ_BH).
+    steps : list of str
+        The frame's ``detail`` steps; a refusal appends ``MF_GATE:far(<d>px/<snr>)``.
+
+    Returns
+    -------
+    BlobResult
+        ``b`` itself, or a copy with ``ok=False``, reason ``'mf_gated'``.
+    """
+    if not (np.isfinite(u_pr) and np.isfinite(v_pr)) or b.snr >= params.mf_gate_snr:
+        return b
+    d = float(np.hypot(b.uv[0] - u_pr, b.uv[1] - v_pr))
+    if d <= params.mf_gate_px:
+        return b
+    steps.append(f"MF_GATE:far({d:.1f}px/{b.snr:.1f})")
+    return replace(b, ok=False, reason="mf_gated")
+
+
 def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
            params: TrackerParams, exclude=()) -> tuple[TrackState, TrackResult]:
     steps: list[str] = []
@@ -1000,6 +1042,8 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                 cov_scale=params.mf_cov_scale, cov_floor_px=params.mf_cov_floor_px,
                 exclude=exclude, min_snr=params.mf_min_snr, hat_shape=params.hat_shape,
                 prefer_uv=prefer, prefer_px=params.mf_tm_agree_px)
+            if b.ok and params.mf_gate_px > 0:
+                b = _mf_gate(b, u_pr, v_pr, params, steps)
             # (mf_verify_snr: a blob salient enough is taken without the resemblance test.)
             if b.ok and params.mf_verify_min > -1.0 and (params.mf_verify_snr <= 0
                                                           or b.snr < params.mf_verify_snr):
