@@ -652,6 +652,26 @@ def _peak_at(sm: _ScoreMap, ry: int, rx: int, subpixel: str, cov_scale: float,
                        sm.nr * sm.nc, None)
 
 
+def grey_ncc_at(image: np.ndarray, template: np.ndarray, uv_int: tuple[float, float]) -> float:
+    """Grey-level NCC (``TM_CCOEFF_NORMED``) of ``template`` centred at ``uv_int``.
+
+    ``uv_int`` is a :attr:`MatchResult.uv_int` (the integer maximum's template centre,
+    half-integer for even sizes). NaN when the footprint leaves the image or OpenCV's score
+    is not finite (a flat patch scores 0, OpenCV's convention). The score
+    :func:`_grey_gate` computes for ``raw_min``.
+    """
+    th, tw = template.shape
+    x0 = int(round(float(uv_int[0]) - (tw - 1) / 2.0))
+    y0 = int(round(float(uv_int[1]) - (th - 1) / 2.0))
+    H, W = image.shape
+    if not (0 <= x0 <= W - tw and 0 <= y0 <= H - th):
+        return float("nan")
+    patch = image[y0:y0 + th, x0:x0 + tw].astype(np.float32, copy=False)
+    tpl = template if template.dtype == np.float32 else template.astype(np.float32)
+    r = float(cv2.matchTemplate(patch, tpl, cv2.TM_CCOEFF_NORMED)[0, 0])
+    return r if np.isfinite(r) and r <= 1.0 + 1e-4 else float("nan")
+
+
 def match_template(
     image: np.ndarray,
     template: np.ndarray,

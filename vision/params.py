@@ -310,6 +310,32 @@ class TrackerParams:
         the MF fixes beyond 18 px from the prediction, 86 % of the correct ones peaked at ≥ 20
         σ (a dark target against sky, after a manoeuvre the prediction missed), 83 % of the
         wrong ones below it (clutter just above ``mf_min_snr`` = 12).
+    tm_gate_px : float
+        Consistency gate of TM-inside, px (beyond the paper; 0 = off, the paper's TM-inside).
+        A TM-inside match farther than this from the tracking prediction is refused
+        (``tm_gated``; :func:`vision.tracker._tm_gate`) when it is also not distinct (second
+        peak ≥ ``tm_gate_g2``) and unlike the template in grey levels (grey-level NCC <
+        ``tm_gate_raw``); the MF and TM-outside follow. These were matches of a template
+        cut against sky on the dark bumps of a skyline (bright sky, cloud or a saturated
+        sun-glare band above), 20–30 px from the target. 18 px: as ``mf_gate_px``. Tuning
+        flights (§8.0.2 of docs/vision.md): FA+WD mean ft1 0.50 → 0.17 %, ft2 1.48 →
+        1.11 %, ft3 1.09 → 0.83 %, CD +0.3 / +0.8 / +0.2 points, no flight lower; 15–21 px
+        give the same.
+    tm_gate_raw : float
+        ``tm_gate_px``: least grey-level NCC of the template at the match for a far,
+        non-distinct match to be kept (beyond the paper); 0.5, as ``tm_raw_min`` (0.4–0.6
+        give the same on the tuning flights).
+    tm_gate_g2 : float
+        ``tm_gate_px``: only matches whose second score (beyond one target size from the
+        maximum, ``MatchResult.score2``) is at least this are refused (beyond the paper; 0:
+        every far, grey-inconsistent match). 0.6 (0.55–0.65 give the same); 0 refused
+        correct matches in front of terrain and cost ft2 7703 4.7 points of CD; 0.7 let a
+        wrong skyline match with rival 0.69 through on ft2 7701 (CD 49.3 → 46.5 %).
+    tm_gate_nofail : bool
+        A frame whose TM-inside match was refused by ``tm_gate_px`` and which found nothing
+        else does not count towards ``N_d`` (beyond the paper). Off: on the tuning flights it
+        lowered ft2's FA+WD further (1.11 → 0.79 %, through different track histories on two
+        flights, no clear mechanism) but a track can then coast on refusals without bound.
 
     Metrics
     -------
@@ -373,6 +399,10 @@ class TrackerParams:
     tm_unique: bool = True
     mf_gate_px: float = 18.0
     mf_gate_snr: float = 20.0
+    tm_gate_px: float = 18.0
+    tm_gate_raw: float = 0.5
+    tm_gate_g2: float = 0.6
+    tm_gate_nofail: bool = False
     tau_pix: float = 10.0
 
     def __post_init__(self) -> None:
@@ -394,7 +424,7 @@ class TrackerParams:
             elif kind == "str" and val not in _CHOICES[f.name]:
                 raise ValueError(f"TrackerParams.{f.name}: {val!r} not in {_CHOICES[f.name]}")
         for name in ("tau_det", "tau_tr_in", "tau_tr_out", "tau_upd", "tm_raw_min",
-                     "mf_tm_agree_min", "recenter_anchor_min", "mf_verify_min"):
+                     "mf_tm_agree_min", "recenter_anchor_min", "mf_verify_min", "tm_gate_raw"):
             if not -1.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} not in [-1, 1]")
         positive = ("W_v_det", "W_u_tr", "W_v_tr", "N_d", "n_BH", "target_span_m",
@@ -407,7 +437,7 @@ class TrackerParams:
                         "mf_min_blob_frac", "bh_sigma_floor", "tm_cov_floor_px",
                         "mf_cov_floor_px", "recenter_max_px", "scale_tol", "recenter_deadband_px",
                         "assoc_memory_s", "mf_tm_agree_px", "det_mf_agree_px", "mf_verify_snr",
-                        "mf_gate_px", "mf_gate_snr")
+                        "mf_gate_px", "mf_gate_snr", "tm_gate_px", "tm_gate_g2")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")

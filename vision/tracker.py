@@ -31,6 +31,9 @@ and a ``reason``; nothing in a frame's data raises. Reasons:
                            (``mf_verify_min``, :func:`_mf_verify`)
 ``mf_gated``               the single candidate is faint and far from the prediction
                            (``mf_gate_px``, ``mf_gate_snr``, :func:`_mf_gate`)
+``tm_gated``               the TM-inside match is far from the prediction, not distinct and
+                           unlike the template in grey levels (``tm_gate_px``, :func:`_tm_gate`;
+                           MF and TM-outside follow)
 ``tm_ambiguous``           a second NCC peak, beyond one target size from the best, also passes
                            the threshold (``tm_unique``: the template fits a ridge or a
                            look-alike as well as the target)
@@ -83,7 +86,7 @@ from vision.hints import (
     stripe_rows,
     window_box,
 )
-from vision.matching import MatchResult, match_candidates, match_template
+from vision.matching import MatchResult, grey_ncc_at, match_candidates, match_template
 from vision.morphology import morphological_detect, structuring_element_size, template_polarity
 from vision.params import TrackerParams
 from vision.template import (
@@ -911,6 +914,58 @@ def _mf_gate(b, u_pr: float, v_pr: float, params: TrackerParams, steps: list):
     return replace(b, ok=False, reason="mf_gated")
 
 
+def _tm_gate(frame: _Frame, tpl: np.ndarray, m: MatchResult, u_pr: float, v_pr: float,
+             exp_wh, params: TrackerParams, steps: list) -> bool:
+    """``tm_gate_px``: refuse a far, non-distinct TM-inside match that is unlike the template
+    in grey levels (beyond the paper).
+
+    TM-inside matches local contrast (``tm_prefilter='hat'``) with no grey-level gate, so
+    that the target is still found when the background behind it changes (a template cut
+    against sky, the target now in front of cloud or terrain). The same freedom lets a
+    template cut against sky fit a dark bump of a skyline (bright sky, cloud or a saturated
+    sun-glare band above, terrain below) better than the target, 20–30 px away in the glare
+    band, in a cloud or in front of the terrain below the skyline. Such a match is
+    recognisable on three counts, each weak alone:
+
+    * it lies farther than ``tm_gate_px`` from the velocity-aided eq. (4) prediction (the
+      correct measurements: median 7.6 px, p95 18.4 px; the same radius as ``mf_gate_px``);
+    * it is not distinct: the template slides along the skyline, so the best score beyond
+      one target size from the maximum (``MatchResult.score2``, the ``tm_unique`` rival) is
+      ≥ ``tm_gate_g2`` (wrong TM-inside matches on the tuning flights: 0.51–0.86, 87 % ≥ 0.6;
+      correct ones: 16 % ≥ 0.6);
+    * its grey levels do not resemble the template's: grey-level NCC (:func:`grey_ncc_at`)
+      below ``tm_gate_raw``, the ``tm_raw_min`` test of the wide searches (the first wrong
+      match of each run on the skyline: −0.39…0.37; of the 212 correct matches beyond 18 px
+      from the prediction 202 had ≥ 0.5 — the other ten, the target in front of terrain or
+      cloud with a template cut against sky, were distinct peaks, second score 0.43–0.69).
+
+    On the 3915 TM-inside matches of the 18 tuning flights (ft1–ft3, seeds 7701–7706) the
+    three together refuse 15 of the 31 wrong ones and 1 correct one (before the changed track
+    histories).
+
+    A match meeting all three is refused (reason ``tm_gated``, ``detail``
+    ``TM_IN:tm_gated(γ);TM_GATE:far(<d>px/<grey NCC>)``) and the chain goes on to the MF and
+    TM-outside, as after any TM-inside failure (``tm_gate_nofail``: the refusal does not
+    count towards ``N_d``). No gate without a finite prediction or with grey-level matching
+    (γ then is the grey-level NCC already).
+
+    Returns True when the match is refused.
+    """
+    if not (np.isfinite(u_pr) and np.isfinite(v_pr)):
+        return False
+    d = float(np.hypot(m.uv[0] - u_pr, m.uv[1] - v_pr))
+    if d <= params.tm_gate_px or _tm_filter(tpl, exp_wh, params)[0] is None:
+        return False
+    if params.tm_gate_g2 > 0 and not m.score2 >= params.tm_gate_g2:
+        return False
+    raw = grey_ncc_at(frame.image, tpl, m.uv_int)
+    if np.isfinite(raw) and raw >= params.tm_gate_raw:
+        return False
+    steps.append(f"TM_IN:tm_gated({m.score:.3f})")
+    steps.append(f"TM_GATE:far({d:.1f}px/{raw:.3f})")
+    return True
+
+
 def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
            params: TrackerParams, exclude=()) -> tuple[TrackState, TrackResult]:
     steps: list[str] = []
@@ -969,6 +1024,7 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
     result = None
     gamma_in = _NAN
     tpl_cov = state.template_cov
+    tm_gated = False
     if bounds is not None:
         # ---- TM inside the window
         # No grey-level gate inside the window: the gate controls false alarms of the wide
@@ -995,6 +1051,11 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
             # rule ("exactly one candidate") applied to the NCC.
             steps.append(f"TM_IN:tm_ambiguous({m.score:.3f}/{m.score2:.3f})")
             last_reason = "tm_ambiguous"
+        elif params.tm_gate_px > 0 and _tm_gate(frame, tpl, m, u_pr, v_pr, exp_wh, params,
+                                                steps):
+            # Beyond the paper: far from the prediction and unlike the template in grey levels.
+            last_reason = "tm_gated"
+            tm_gated = True
         else:
             steps.append(f"TM_IN:ok({m.score:.3f})")
             updated = False
@@ -1135,7 +1196,8 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
         return new, res
     reason = structural or mf_reason or last_reason or "below_threshold"
     return _fail(state, frame, name, params, reason,
-                 detail, u_pr, v_pr, range_m, last_score, in_image, tpl, tpl_range)
+                 detail, u_pr, v_pr, range_m, last_score, in_image, tpl, tpl_range,
+                 count=not (tm_gated and params.tm_gate_nofail))
 
 
 def _refused(failed: TrackResult, found: TrackResult) -> TrackResult:
@@ -1149,8 +1211,8 @@ def _refused(failed: TrackResult, found: TrackResult) -> TrackResult:
 
 def _fail(state: TrackState, frame: _Frame, name: str, params: TrackerParams, reason: str,
           detail: str, u_pr: float, v_pr: float, range_m: float, score: float, in_image: bool,
-          tpl=None, tpl_range=_NAN) -> tuple[TrackState, TrackResult]:
-    n_fail = state.n_fail + 1
+          tpl=None, tpl_range=_NAN, count: bool = True) -> tuple[TrackState, TrackResult]:
+    n_fail = state.n_fail + int(count)
     if n_fail >= params.N_d:
         mem, mem_r = state.memory, state.memory_range_m
         if state.template_src is not None and np.isfinite(state.template_src_range_m):
