@@ -253,29 +253,33 @@ def ncc_covariance(
     g = float(np.clip(score, 1e-3, 1.0 - 1e-6))
     nsr = (1.0 - g * g) / (g * g * max(int(n_pixels), 1))
     H = np.array(hessian, dtype=float)
+    if H.shape != (2, 2):
+        raise ValueError(f"hessian: expected shape (2, 2), got {H.shape}")
     # Use the curvature that the surface really has; where an axis is flat or undetermined
-    # (peak at an edge, masked neighbour) fall back to a 1 px² unit curvature.
-    A = -H
-    if not np.all(np.isfinite(A)):
-        A = np.where(np.isfinite(A), A, 0.0)
-    d = np.diag(A).copy()
-    bad = ~(d > 1e-9)
-    if np.any(bad):
-        A = np.diag(np.where(bad, 1e-9, d))  # drop the cross term when an axis is undetermined
-    det = A[0, 0] * A[1, 1] - A[0, 1] ** 2
-    if det <= 1e-18 * max(A[0, 0] * A[1, 1], 1e-300):
-        A = np.diag(np.diag(A))
-    cov = scale * nsr * np.linalg.inv(A)
+    # (peak at an edge, masked neighbour) fall back to a 1 px² unit curvature. One peak per
+    # match, every frame: scalar arithmetic, which costs less than the dozen small numpy
+    # calls of the matrix form (tests/vision/test_matching.py keeps that form as reference).
+    a00, a01, a10, a11 = (-x if math.isfinite(x) else 0.0 for x in H.ravel().tolist())
+    bad0, bad1 = not a00 > 1e-9, not a11 > 1e-9
+    if bad0 or bad1:  # drop the cross term when an axis is undetermined
+        a00, a11 = (1e-9 if bad0 else a00), (1e-9 if bad1 else a11)
+        a01 = a10 = 0.0
+    if a00 * a11 - a01 * a01 <= 1e-18 * max(a00 * a11, 1e-300):  # singular: the diagonal
+        a01 = a10 = 0.0
+    k = scale * nsr
+    det = a00 * a11 - a01 * a10
+    c00, c01, c10, c11 = k * a11 / det, -k * a01 / det, -k * a10 / det, k * a00 / det
     # An undetermined axis gets a variance of a pixel-scale order, not 1e9.
-    for i in range(2):
-        if bad[i]:
-            cov[i, :] = 0.0
-            cov[:, i] = 0.0
-            cov[i, i] = 1.0
+    if bad0:
+        c00, c01, c10 = 1.0, 0.0, 0.0
+    if bad1:
+        c11, c01, c10 = 1.0, 0.0, 0.0
     if extra_var is not None:
-        cov = cov + np.diag(np.asarray(extra_var, dtype=float))
-    cov = 0.5 * (cov + cov.T) + (floor_px**2) * np.eye(2)
-    return cov
+        e0, e1 = np.asarray(extra_var, dtype=float).ravel().tolist()
+        c00, c11 = c00 + e0, c11 + e1
+    off = 0.5 * (c01 + c10)
+    f2 = floor_px * floor_px
+    return np.array([[c00 + f2, off], [off, c11 + f2]])
 
 
 _LAGS = tuple((dy, dx) for dy in range(0, 3) for dx in range(-2, 3) if (dy, dx) > (0, 0))

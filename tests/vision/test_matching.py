@@ -261,3 +261,45 @@ def test_exclusion_zones_and_candidates():
     assert cands == [] and abs(best.uv[0] - 150.0) < 0.2  # the best is reported anyway
     best, cands = match_candidates(img, tpl, (1000, 1200, 50, 70))
     assert not best.ok and best.reason == "region_outside_image" and cands == []
+
+
+def _ncc_covariance_matrix_form(score, hessian, n_pixels, extra_var=None, scale=1.0, floor_px=0.01):
+    """The matrix form of ncc_covariance (before its scalar arithmetic): the reference."""
+    g = float(np.clip(score, 1e-3, 1.0 - 1e-6))
+    nsr = (1.0 - g * g) / (g * g * max(int(n_pixels), 1))
+    A = -np.array(hessian, dtype=float)
+    if not np.all(np.isfinite(A)):
+        A = np.where(np.isfinite(A), A, 0.0)
+    d = np.diag(A).copy()
+    bad = ~(d > 1e-9)
+    if np.any(bad):
+        A = np.diag(np.where(bad, 1e-9, d))
+    det = A[0, 0] * A[1, 1] - A[0, 1] ** 2
+    if det <= 1e-18 * max(A[0, 0] * A[1, 1], 1e-300):
+        A = np.diag(np.diag(A))
+    cov = scale * nsr * np.linalg.inv(A)
+    for i in range(2):
+        if bad[i]:
+            cov[i, :] = 0.0
+            cov[:, i] = 0.0
+            cov[i, i] = 1.0
+    if extra_var is not None:
+        cov = cov + np.diag(np.asarray(extra_var, dtype=float))
+    return 0.5 * (cov + cov.T) + (floor_px**2) * np.eye(2)
+
+
+def test_ncc_covariance_equals_its_matrix_form():
+    """Random peaks (concave, tilted, flat, convex, singular, NaN curvature, extra variance)."""
+    rng = np.random.default_rng(5)
+    special = [np.array([[np.nan, 0.1], [0.1, -2.0]]), np.array([[0.0, 0.0], [0.0, -1.0]]),
+               np.array([[1.0, 0.5], [0.5, -1.0]]), np.array([[-1.0, 1.0], [1.0, -1.0]]),
+               np.array([[-1.0, -1.0 - 1e-12], [-1.0, -1.0]]), np.full((2, 2), np.inf)]
+    cases = special + [rng.normal(0, 3, (2, 2)) for _ in range(3000)]
+    for i, H in enumerate(cases):
+        H = 0.5 * (H + H.T) if i >= len(special) and i % 2 else H  # symmetric and not
+        extra = None if i % 3 else rng.uniform(0, 0.3, 2)
+        args = (rng.uniform(0.5, 0.999), H, int(rng.integers(50, 900)), extra, rng.uniform(0.5, 3), 0.05)
+        got, want = ncc_covariance(*args), _ncc_covariance_matrix_form(*args)
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12, err_msg=f"case {i}: {H}")
+    with pytest.raises(ValueError, match="hessian"):
+        ncc_covariance(0.9, np.eye(3), 100)
