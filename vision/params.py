@@ -143,12 +143,18 @@ class TrackerParams:
 
     Template update and scale (Section 4.3 and beyond)
     --------------------------------------------------
-    recenter : {'harris', 'centroid', 'anchor', 'none'}
-        How the updated template is re-centred: on the strongest Harris corner (paper; the
-        corner window is the expected target size, so for a compact target its strongest
-        "corner" is the target itself), on the filtered-intensity centroid, on the peak of
-        the track's first (database) template near the measurement (``'anchor'``, beyond the
-        paper: :func:`vision.tracker._anchor_recenter`), or not at all.
+    recenter : {'anchor', 'harris', 'centroid', 'none'}
+        How the updated template is re-centred: on the peak of the track's first (database)
+        template near the measurement (``'anchor'``, the default, beyond the paper:
+        :func:`vision.tracker._anchor_recenter`), on the strongest Harris corner (``'harris'``,
+        the paper; the corner window is the expected target size, so for a compact target
+        its strongest "corner" is the target itself), on the filtered-intensity centroid, or
+        not at all. The Harris corner of the simulated octocopter is its body, 1–2.5 px above
+        the centroid the labels and the database templates refer to, and each update cut
+        there shifts the tracked point until the next detection: on 12 ft1 flights (seeds
+        7701–7706, 7751–7753, 7761, 7762, 5001) the v error std was 0.33–0.82 px with
+        ``'harris'`` (≤ 0.5 px on 2 flights) and 0.19–0.61 px with ``'anchor'`` (≤ 0.5 px on
+        11), with the same CD (±1.3 points) and FA+WD (equal or lower; docs/vision.md §8.0.3).
     recenter_anchor_min : float
         ``recenter='anchor'``: the least γmax of the track's first (database) template near
         the measurement for the update to be cut at its peak (:func:`vision.tracker.
@@ -162,7 +168,8 @@ class TrackerParams:
         Largest re-centring shift accepted, px; a farther corner belongs to the background and
         the template is kept centred on the measurement.
     recenter_keep_offset : bool
-        Re-centre the template so that the corner keeps the offset from the reference point
+        With ``recenter`` ``'harris'`` or ``'centroid'``: re-centre the template so that the
+        corner keeps the offset from the reference point
         it had when the track started (measured at the detection), rather than putting the
         corner at the centre (beyond the paper). The strongest corner of the simulated
         octocopter is its body, ~1.5 px above the label centroid (body and legs) that the
@@ -371,7 +378,7 @@ class TrackerParams:
     tm_cov_floor_px: float = 0.01
     mf_cov_scale: float = MF_COV_SCALE
     mf_cov_floor_px: float = 0.07
-    recenter: str = "harris"
+    recenter: str = "anchor"
     recenter_at_detection: bool = False
     recenter_anchor_min: float = 0.7
     recenter_max_px: float = 3.0

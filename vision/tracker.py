@@ -706,7 +706,7 @@ def _detect_finish(state: TrackState, frame: _Frame, name: str, job: _DetJob, m:
     # Where the re-centring corner sits relative to the detected reference point: later
     # re-centrings restore this offset (vision.template.update_template, ref_offset).
     corner_ref = (0.0, 0.0)
-    if params.recenter != "none" and params.recenter_keep_offset:
+    if params.recenter in ("harris", "centroid") and params.recenter_keep_offset:  # a corner's offset
         off = corner_offset(frame.image, upd.center_uv if upd.ok else m.uv,
                             (tpl.shape[1], tpl.shape[0]), exp_wh, params.recenter,
                             params.recenter_max_px, frame.valid_mask)

@@ -17,7 +17,7 @@ def test_defaults_are_the_papers_settings():
     assert p.tau_pix == 10.0
     assert 6.0 <= p.n_BH <= 8.0
     assert p.target_span_m == 0.8
-    assert p.polarity == "auto" and p.recenter == "harris"
+    assert p.polarity == "auto" and p.recenter == "anchor"
     assert p.N_d == 3
 
 

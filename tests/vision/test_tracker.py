@@ -418,21 +418,31 @@ def test_scale_adaptation_follows_an_approaching_target():
     assert np.mean([r.score for r in res[late]]) > np.mean([r.score for r in fixed[late]])
 
 
-def test_template_reference_uncertainty_carries_over_and_accumulates():
+@pytest.mark.parametrize("recenter", ["harris", "anchor"])
+def test_template_reference_uncertainty_carries_over_and_accumulates(recenter):
+    """Cut at the measurement (the paper's Harris re-centring), each update's reference
+    inherits the previous one's error and the drift grows like a random walk; cut at the
+    database template's peak (``anchor``), the reference error is that peak's and does not
+    accumulate."""
+    params = TrackerParams(tau_upd=0.999, recenter=recenter)
     seq = make_sequence(np.random.default_rng(4), n=6)
     s, r = track_target(TrackState(), 0.0, seq["frames"][0], CAM, C_BC, seq["C_nb"][0], "d1",
-                        TargetInput(SELECT, seq["rho_n"][0][0]), TrackerParams(tau_upd=0.999))
+                        TargetInput(SELECT, seq["rho_n"][0][0]), params)
     # Cut at the detection: its reference is as uncertain as the detection itself.
     np.testing.assert_allclose(s.template_cov, r.cov_uv)
     traces = [np.trace(s.template_cov)]
     for k in range(1, 6):
         prev = s.template_cov
         s, r = track_target(s, float(k), seq["frames"][k], CAM, C_BC, seq["C_nb"][k], "d1",
-                            TargetInput(SELECT, seq["rho_n"][k][0]), TrackerParams(tau_upd=0.999))
+                            TargetInput(SELECT, seq["rho_n"][k][0]), params)
         assert r.method == "TM_IN" and r.template_updated
         assert np.all(np.linalg.eigvalsh(r.cov_uv - prev) > 0)  # match error + reference error
         traces.append(np.trace(s.template_cov))
-    assert all(b > a for a, b in zip(traces, traces[1:]))  # drift grows like a random walk
+    if recenter == "harris":
+        assert all(b > a for a, b in zip(traces, traces[1:]))  # drift grows like a random walk
+    else:
+        assert "RECENTER:anchor(" in r.detail
+        assert max(traces[1:]) < 3.0 * traces[0]  # bounded by the anchor peak's own error
 
 
 def test_database_centre_is_honoured(seq_turn):

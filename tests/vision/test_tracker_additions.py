@@ -245,8 +245,13 @@ def test_recentring_keeps_a_reference_offset():
     seq = make_sequence(np.random.default_rng(2), n=2)
     s, r = track_target(TrackState(), 0.0, seq["frames"][0], CAM, C_BC, seq["C_nb"][0], "d1",
                         TargetInput(SELECT, seq["rho_n"][0][0]),
-                        TrackerParams(recenter_keep_offset=True))
+                        TrackerParams(recenter="harris", recenter_keep_offset=True))
     assert r.method == "DET" and len(s.corner_ref) == 2 and np.all(np.isfinite(s.corner_ref))
+    # the anchor re-centring has no corner: the option does nothing there (it used to raise)
+    s, r = track_target(TrackState(), 0.0, seq["frames"][0], CAM, C_BC, seq["C_nb"][0], "d1",
+                        TargetInput(SELECT, seq["rho_n"][0][0]),
+                        TrackerParams(recenter="anchor", recenter_keep_offset=True))
+    assert r.method == "DET" and s.corner_ref == (0.0, 0.0)
 
 
 def test_lazy_grey_gate_finds_the_fully_gated_peak():
