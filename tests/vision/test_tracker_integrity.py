@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from vision_synth import C_BC, background, camera, compose, make_sequence, template_db
+from vision_synth import C_BC, background, camera, compose, make_sequence, start_track, template_db
 
 from vision.morphology import BlobResult
 from vision.params import TrackerParams
-from vision.tracker import TargetInput, TrackState, _mf_gate, track_target
+from vision.tracker import TargetInput, _mf_gate, track_target
 
 CAM = camera()
 SELECT = template_db()
@@ -29,16 +29,9 @@ def seq():
     return make_sequence(np.random.default_rng(7), n=3)
 
 
-def _tracked(seq, params):
-    s, r = track_target(TrackState(), seq["t"][0], seq["frames"][0], CAM, C_BC, seq["C_nb"][0],
-                        "d1", TargetInput(SELECT, seq["rho_n"][0][0]), params)
-    assert s.mode == "track" and r.method == "DET"
-    return s
-
-
 def _second_frame(seq, params, offset, contrast):
     """Frame 1 holds no target, only a blob at the true position + ``offset`` (px)."""
-    s = _tracked(seq, params)
+    s = start_track(seq, params, SELECT, CAM)
     uv = seq["uv"][1, 0]
     rng = np.random.default_rng(3)
     img = compose(background((480, 752), rng, 170.0, 40.0),

@@ -19,11 +19,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from vision_synth import C_BC, background, camera, compose, make_sequence, size_at, template_db
+from vision_synth import C_BC, background, camera, compose, make_sequence, size_at, start_track, template_db
 
 from vision.matching import MatchResult, grey_ncc_at
 from vision.params import TrackerParams
-from vision.tracker import TargetInput, TrackState, _tm_gate, track_target
+from vision.tracker import TargetInput, _tm_gate, track_target
 
 CAM = camera()
 SELECT = template_db()
@@ -34,13 +34,6 @@ NEAR = (4.0, 0.0)  # ≈ 6 px
 @pytest.fixture(scope="module")
 def seq():
     return make_sequence(np.random.default_rng(7), n=3)
-
-
-def _tracked(seq, params):
-    s, r = track_target(TrackState(), seq["t"][0], seq["frames"][0], CAM, C_BC, seq["C_nb"][0],
-                        "d1", TargetInput(SELECT, seq["rho_n"][0][0]), params)
-    assert s.mode == "track" and r.method == "DET"
-    return s
 
 
 def _scene(seq, offset, edge: bool = True, rival: bool = True) -> np.ndarray:
@@ -62,7 +55,7 @@ def _scene(seq, offset, edge: bool = True, rival: bool = True) -> np.ndarray:
 
 
 def _second_frame(seq, params, img):
-    s = _tracked(seq, params)
+    s = start_track(seq, params, SELECT, CAM)
     return track_target(s, seq["t"][1], img, CAM, C_BC, seq["C_nb"][1], "d1",
                         TargetInput(SELECT, seq["rho_n"][1][0]), params)
 

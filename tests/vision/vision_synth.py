@@ -227,3 +227,14 @@ def make_sequence(rng: np.random.Generator, n: int = 40, turn: tuple[int, int] |
     for key in ("t", "C_nb", "rho_n", "uv", "in_fov", "range"):
         out[key] = np.array(out[key])
     return out
+
+
+def start_track(seq: dict, params, select, cam=None):
+    """The tracker's state after detecting the target in frame 0 of a :func:`make_sequence`
+    sequence (asserting that it did), for tests of what happens at frame 1."""
+    from vision.tracker import TargetInput, TrackState, track_target
+
+    s, r = track_target(TrackState(), seq["t"][0], seq["frames"][0], cam or camera(), C_BC, seq["C_nb"][0],
+                        "d1", TargetInput(select, seq["rho_n"][0][0]), params)
+    assert s.mode == "track" and r.method == "DET"
+    return s
