@@ -338,6 +338,20 @@ class TrackerParams:
         every far, grey-inconsistent match). 0.6 (0.55–0.65 give the same); 0 refused
         correct matches in front of terrain and cost ft2 7703 4.7 points of CD; 0.7 let a
         wrong skyline match with rival 0.69 through on ft2 7701 (CD 49.3 → 46.5 %).
+    tr_innov_carry : float
+        Innovation carry of the tracking prediction (beyond the paper; 0 = eq. (4) alone).
+        The windows are centred on eq. (4) plus this fraction of the image rate at which the
+        template matches (TM-inside or TM-outside) lay off their eq. (4) predictions, times
+        the time since the last one: per axis the rate the last two matches agree on (the
+        smaller, when of the same sign; else 0), so that a drift is followed and a one-frame
+        glitch of the attitude hint or a single wrong match is not; a morphological fix or a
+        detection clears it (``TrackState.innov_rate``, px/s). The autopilot's heading error
+        drifts smoothly (correlation time tens of seconds), so the motion eq. (4) leaves
+        unexplained persists from frame to frame (correlation ≈ 0.76); in turns it put the
+        target 25–35 px off the prediction frame after frame, at the edge of the 50×50 window.
+        0.5 (§8.0.4 of docs/vision.md, 33 flights): ft1 CD met on 10 of 12 flights instead of
+        8, FA+WD = 0 on 9 instead of 8 (mean 0.13 → 0.06 %); ft2 mean FA+WD 1.11 → 0.91 %, CD
+        met on 2 of 10 instead of 1; ft3 mean FA+WD 1.22 → 1.34 %, CD −0.1 point.
     tm_gate_nofail : bool
         A frame whose TM-inside match was refused by ``tm_gate_px`` and which found nothing
         else does not count towards ``N_d`` (beyond the paper). Off: on the tuning flights it
@@ -410,6 +424,7 @@ class TrackerParams:
     tm_gate_raw: float = 0.5
     tm_gate_g2: float = 0.6
     tm_gate_nofail: bool = False
+    tr_innov_carry: float = 0.5
     tau_pix: float = 10.0
 
     def __post_init__(self) -> None:
@@ -444,7 +459,7 @@ class TrackerParams:
                         "mf_min_blob_frac", "bh_sigma_floor", "tm_cov_floor_px",
                         "mf_cov_floor_px", "recenter_max_px", "scale_tol", "recenter_deadband_px",
                         "assoc_memory_s", "mf_tm_agree_px", "det_mf_agree_px", "mf_verify_snr",
-                        "mf_gate_px", "mf_gate_snr", "tm_gate_px", "tm_gate_g2")
+                        "mf_gate_px", "mf_gate_snr", "tm_gate_px", "tm_gate_g2", "tr_innov_carry")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")

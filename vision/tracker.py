@@ -72,6 +72,7 @@ body. The paper's ``R_nb`` is our ``C_bn``; the predictions are in :mod:`vision.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 
@@ -286,6 +287,8 @@ class TrackState:
     corner_ref: tuple = (0.0, 0.0)
     anchor: np.ndarray | None = None
     anchor_range_m: float = _NAN
+    innov_rate: tuple = (0.0, 0.0)
+    innov_rate_prev: tuple = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -999,8 +1002,19 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
     except ValueError as exc:
         structural = "nan_hint"
         steps.append(f"PRED:nan_hint({exc})")
+    u_eq4 = v_eq4 = _NAN
+    dt_prev = frame.t - state.t
     if hint is not None:
         u_pr, v_pr, in_image = float(hint.u_pr), float(hint.v_pr), bool(hint.in_image)
+        u_eq4, v_eq4 = u_pr, v_pr
+        if params.tr_innov_carry > 0 and np.isfinite(dt_prev) and dt_prev > 0:
+            # beyond the paper: the part of the target's image motion that eq. (4) left
+            # unexplained at the last measurement (autopilot attitude-rate error, relative
+            # motion) persists over seconds; carry a fraction of its rate
+            ru, rv = _carried_rate(state.innov_rate, state.innov_rate_prev)
+            u_pr += params.tr_innov_carry * ru * dt_prev
+            v_pr += params.tr_innov_carry * rv * dt_prev
+            in_image = bool(hint.in_front) and bool(cam.in_image(np.array([u_pr, v_pr])))
 
     # Working template at the current range (rescaled from the source, never cumulatively).
     tpl, tpl_range = state.template, state.template_range_m
@@ -1192,7 +1206,8 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                       t=frame.t, rho_n=_ro(rho) if rho is not None else state.rho_n,
                       range_m=range_m, n_fail=0, n_upd=state.n_upd + int(updated),
                       template_cov=tpl_cov,
-                      rho_n_rate=_ro(rate_now) if rate_now is not None else None)
+                      rho_n_rate=_ro(rate_now) if rate_now is not None else None,
+                      **_innov_update(state, method, uv, u_eq4, v_eq4, dt_prev))
         return new, res
     reason = structural or mf_reason or last_reason or "below_threshold"
     return _fail(state, frame, name, params, reason,
@@ -1207,6 +1222,33 @@ def _refused(failed: TrackResult, found: TrackResult) -> TrackResult:
     attribute it (:func:`coopnav.estimation.chief.build_los`). ``status`` stays ``lost``, so
     the paper's metrics and every reader of measurements ignore it."""
     return replace(failed, u=found.u, v=found.v, los_c=found.los_c, cov_uv=found.cov_uv, cov_los=found.cov_los)
+
+
+def _innov_rate(uv, u_eq4: float, v_eq4: float, dt: float) -> tuple[float, float]:
+    """Image rate of the measurement's offset from the eq. (4) prediction, px/s (0 without)."""
+    du, dv = float(uv[0]) - u_eq4, float(uv[1]) - v_eq4
+    if not (np.isfinite(du) and np.isfinite(dv) and np.isfinite(dt) and dt > 0):
+        return (0.0, 0.0)
+    return (du / dt, dv / dt)
+
+
+def _innov_update(state: TrackState, method: str, uv, u_eq4: float, v_eq4: float, dt: float) -> dict:
+    """The track's innovation rates after a measurement (``tr_innov_carry``): a template match
+    (TM-inside, TM-outside) pushes its rate, a morphological fix clears both (its blob may be
+    clutter; most wrong measurements were such fixes)."""
+    if method not in ("TM_IN", "TM_OUT"):
+        return {"innov_rate": (0.0, 0.0), "innov_rate_prev": (0.0, 0.0)}
+    return {"innov_rate": _innov_rate(uv, u_eq4, v_eq4, dt), "innov_rate_prev": state.innov_rate}
+
+
+def _carried_rate(last: tuple, prev: tuple) -> tuple[float, float]:
+    """Per axis, the rate the last two template matches agree on: the smaller one when they
+    have the same sign, else 0 — a drift persists, a one-frame glitch of the attitude hint
+    (one large rate after a small one) is not carried."""
+    out = []
+    for a, b in zip(last, prev):
+        out.append(math.copysign(min(abs(a), abs(b)), a) if a * b > 0 else 0.0)
+    return out[0], out[1]
 
 
 def _fail(state: TrackState, frame: _Frame, name: str, params: TrackerParams, reason: str,

@@ -397,7 +397,8 @@ def test_claimed_pixels_are_not_matched_twice():
 def test_relative_motion_extension_keeps_a_fast_target_in_the_window():
     # 3.5 m/frame lateral at 80 m: ~44 px per frame, outside eq. (4)'s 50x50 window.
     seq = make_sequence(np.random.default_rng(3), n=10, east_rate=3.5)
-    _, plain = _run(seq, TrackerParams(tr_relative_motion=False))
+    # (the innovation carry off: it would learn the same motion from the misses)
+    _, plain = _run(seq, TrackerParams(tr_relative_motion=False, tr_innov_carry=0.0))
     _, ext = _run(seq, TrackerParams(tr_relative_motion=True))
     assert [r.method for r in plain[1:]] == ["TM_OUT"] * 9  # eq. (4) alone: the window misses
     assert [r.method for r in ext[1:]] == ["TM_IN"] * 9

@@ -112,9 +112,14 @@ def test_velocity_hint_keeps_a_fast_target_inside_the_window():
     seq = make_sequence(np.random.default_rng(3), n=10, east_rate=3.5)
     rates = [np.gradient(seq["rho_n"][:, 0], axis=0)[k] for k in range(10)]
     _, with_rate = _run(seq, TrackerParams(), rates)
-    _, eq4 = _run(seq, TrackerParams(tr_relative_motion=False))
+    _, eq4 = _run(seq, TrackerParams(tr_relative_motion=False, tr_innov_carry=0.0))
     assert [r.method for r in with_rate[1:]] == ["TM_IN"] * 9
     assert all(r.method != "TM_IN" for r in eq4[1:])
+    # eq. (4) with the innovation carry learns the unexplained motion from the TM-outside
+    # matches and brings the window back onto it after two of them
+    _, carried = _run(seq, TrackerParams(tr_relative_motion=False, tr_innov_carry=0.5))
+    assert [r.method for r in carried[1:3]] == ["TM_OUT"] * 2
+    assert sum(r.method == "TM_IN" for r in carried[3:]) >= 5
     in_fov, ut, vt = seq["in_fov"][:, 0], seq["uv"][:, 0, 0], seq["uv"][:, 0, 1]
     assert evaluate(with_rate, in_fov, ut, vt).CD == 100.0
 
