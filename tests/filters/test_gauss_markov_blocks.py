@@ -172,6 +172,9 @@ def test_layout_blocks_bookkeeping_and_errors():
     with pytest.raises(ValueError, match="tau_s"):
         GaussMarkovBlock("x", 1, 1.0, 0.0)
     assert GaussMarkovBlock("x", 3, 2.0).sigma == (2.0, 2.0, 2.0)
+    with pytest.raises(ValueError, match="unit: block 'x'"):
+        GaussMarkovBlock("x", 1, 1.0, unit=3)
+    assert GaussMarkovBlock("x", 1, 1.0).unit == "" and GaussMarkovBlock("x", 1, 1.0, unit="m").unit == "m"
 
 
 def test_error_dynamics_of_blocks():
