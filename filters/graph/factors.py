@@ -427,6 +427,7 @@ class _RateState(NamedTuple):
 
 
 _RATE_LAYOUT = StateLayout.with_clock()
+_NO_EARTH_RATE = np.zeros(3)  # the Doppler model does not read ModelContext.w_ie_n
 
 
 def pseudorange_rate_residual(R, p, v, drift, meas, ecef, w_ib_b):
@@ -456,7 +457,7 @@ def pseudorange_rate_residual(R, p, v, drift, meas, ecef, w_ib_b):
     """
     st = _RateState(np.asarray(R, dtype=float), np.asarray(p, dtype=float), np.asarray(v, dtype=float),
                     C_LIGHT * float(drift))
-    lin = pseudorange_rate(st, meas, _RATE_LAYOUT, ModelContext(np.asarray(w_ib_b, dtype=float), np.zeros(3), ecef))
+    lin = pseudorange_rate(st, meas, _RATE_LAYOUT, ModelContext(np.asarray(w_ib_b, dtype=float), _NO_EARTH_RATE, ecef))
     H = lin.H[:, :9]  # δp_n, δv_n, δθ_n
     J9 = np.zeros((1, 9))
     J9[:, 0:3] = H[:, _RATE_LAYOUT.att] @ R
