@@ -67,7 +67,8 @@ def flight_statistics(root: str | Path, tracker: str | None = None, target: str 
     dict
         ``N, N_IN, N_OUT, range_mean_m, range_std_m, turns, du_mean_px, dv_mean_px,
         det_pred_u_mean_px, det_pred_u_std_px, det_pred_v_mean_px, det_pred_v_std_px,
-        trk_pred_u_mean_px, trk_pred_u_std_px, trk_pred_v_mean_px, trk_pred_v_std_px``
+        trk_pred_u_mean_px, trk_pred_u_std_px, trk_pred_v_mean_px, trk_pred_v_std_px,
+        det_out_stripe100_frac``
     """
     flight = Flight.open(root)
     tracker, target = pick_pair(flight, tracker, target)

@@ -72,6 +72,10 @@ class FrameGeometry:
     rho_n_fix: np.ndarray
 
 
+#: Half of the paper's W_v,det = 100 px detection stripe (Section 5.3's probabilities).
+STRIPE_HALF_PX = 50.0
+
+
 def _stats(x: np.ndarray) -> tuple[float, float]:
     x = x[np.isfinite(x)]
     if x.size == 0:
@@ -92,7 +96,11 @@ def table_statistics(geo: FrameGeometry, camera: PinholeCamera, C_bc: np.ndarray
     Returns
     -------
     dict with keys N, N_IN, N_OUT, range_mean_m, range_std_m, turns, du_mean_px, dv_mean_px,
-    det_pred_{u,v}_{mean,std}_px, trk_pred_{u,v}_{mean,std}_px
+    det_pred_{u,v}_{mean,std}_px, trk_pred_{u,v}_{mean,std}_px, det_out_stripe100_frac
+        ``det_out_stripe100_frac``: share of the in-FOV frames whose detection-prediction v
+        error exceeds 50 px, i.e. with the target outside a ``W_v,det`` = 100 px stripe (the
+        paper's Section 5.3: 9 %, 23 % and 3 % for its three flights); frames without a
+        prediction count as outside.
     """
     in_fov = np.asarray(geo.in_fov, bool)
     K = in_fov.size
@@ -130,4 +138,7 @@ def table_statistics(geo: FrameGeometry, camera: PinholeCamera, C_bc: np.ndarray
             m, s = _stats(e[:, i]) if e.size else (float("nan"), float("nan"))
             out[f"{name}_{ax}_mean_px"] = m
             out[f"{name}_{ax}_std_px"] = s
+    ev = e_det[:, 1] if e_det.size else np.zeros(0)
+    out["det_out_stripe100_frac"] = (float(np.mean(~(np.abs(ev) <= STRIPE_HALF_PX)))
+                                     if ev.size else float("nan"))
     return out

@@ -27,6 +27,7 @@ __all__ = [
     "simulate_baro",
     "AhrsParams",
     "simulate_ahrs",
+    "tilt_transients",
     "CameraTiming",
     "camera_times",
     "mount_misalignment",
@@ -266,6 +267,18 @@ class AhrsParams:
     :func:`simulate_ahrs`)
     and frame-to-frame changes are good (gyro-propagated): a small white noise ``noise_deg``
     per sample, which with the relative motion reproduces its Table 4.
+
+    Tilt transients (``tilt_transient_rate_hz`` > 0; off by default and in every preset):
+    episodes of a large roll/pitch error, the way a low-cost AHRS that levels on the
+    accelerometer is pulled off during aggressive manoeuvres. Episodes start at that mean rate
+    (gamma-distributed intervals, :func:`tilt_transients`); each adds an offset
+    ``a ~ N(0, tilt_transient_sigma_deg² I₂)`` (its norm clipped at 2σ) to (roll, pitch), with
+    the shape ``(s/τ)² exp(2(1 − s/τ))`` of the time ``s`` since its start (0 at the start
+    with zero slope, 1 at ``s = τ = tilt_transient_tau_s``, then an exponential recovery).
+    They make the error heavy-tailed: the paper's FT 2 has a detection v-error std of 67.1 px
+    (Table 3) with the target outside a 100-px stripe in only 23 % of the frames (Section
+    5.3), which no Gaussian error does (it would put 47 % outside); docs/scenarios.md "AHRS
+    tilt transients".
     """
 
     rate_hz: float = 50.0
@@ -276,16 +289,75 @@ class AhrsParams:
     tilt_sigma_deg: float = 1.0
     tilt_tau_s: float = 20.0
     noise_deg: float = 0.1
+    tilt_transient_rate_hz: float = 0.0
+    tilt_transient_sigma_deg: float = 0.0
+    tilt_transient_tau_s: float = 5.0
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 1000.0:
             raise ValueError(f"ahrs.rate_hz: {self.rate_hz} outside [1, 1000] Hz")
-        for k in ("heading_bias_sigma_deg", "heading_sigma_deg", "tilt_sigma_deg", "noise_deg"):
+        for k in ("heading_bias_sigma_deg", "heading_sigma_deg", "tilt_sigma_deg", "noise_deg",
+                  "tilt_transient_rate_hz", "tilt_transient_sigma_deg"):
             if getattr(self, k) < 0:
                 raise ValueError(f"ahrs.{k}: must be >= 0")
-        for k in ("heading_tau_s", "tilt_tau_s"):
+        for k in ("heading_tau_s", "tilt_tau_s", "tilt_transient_tau_s"):
             if not getattr(self, k) > 0:
                 raise ValueError(f"ahrs.{k}: must be > 0")
+
+
+#: Shape of the gamma-distributed intervals between AHRS tilt transients (1 = Poisson).
+TRANSIENT_GAMMA_SHAPE = 4.0
+
+
+def tilt_transients(rng: np.random.Generator, t: np.ndarray, rate_hz: float, sigma_rad: float,
+                    tau_s: float) -> np.ndarray:
+    """Sum of the AHRS tilt-error episodes of :class:`AhrsParams` at the times ``t``.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    t : ndarray, shape (N,)
+        Sample times, s (increasing).
+    rate_hz : float
+        Episode rate, 1/s: starts ``1/rate_hz`` apart on average, the intervals gamma-distributed
+        with shape :data:`TRANSIENT_GAMMA_SHAPE`; episodes that started up to ``10 τ`` before
+        ``t[0]`` are included, so the process is stationary from the first sample.
+    sigma_rad : float
+        Per-axis standard deviation of an episode's peak (roll, pitch) offset, rad; the
+        offset's norm is clipped at ``2 sigma_rad``.
+    tau_s : float
+        Time from an episode's start to its peak, s.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        (roll, pitch) offsets, rad.
+    """
+    t = np.asarray(t, float)
+    out = np.zeros((t.size, 2))
+    if t.size == 0:
+        return out
+    t_lo, t_hi = float(t[0]) - 10.0 * tau_s, float(t[-1])
+    # Gamma-distributed intervals (shape 4) instead of exponential ones: the aggressive phases
+    # of a flight are spread over it, so that a 6-min flight does not go without one as a
+    # Poisson process would leave it 4 % of the time (the count's variance is 4x smaller).
+    k = TRANSIENT_GAMMA_SHAPE
+    n_max = int(rate_hz * (t_hi - t_lo) * 3.0) + 8
+    gaps = rng.gamma(k, 1.0 / (k * rate_hz), n_max)
+    starts = t_lo + rng.uniform(0.0, 1.0) * gaps[0] + np.cumsum(gaps[1:]) - gaps[1]
+    starts = starts[starts < t_hi]
+    n = starts.size
+    amps = sigma_rad * rng.standard_normal((n, 2))
+    # An AHRS that levels on gravity is not pulled off by tens of degrees: the peak offset's
+    # norm is bounded at 2 sigma.
+    norm = np.linalg.norm(amps, axis=1, keepdims=True)
+    amps = amps * np.minimum(1.0, 2.0 * sigma_rad / np.maximum(norm, 1e-300))
+    for t_k, a_k in zip(starts, amps):
+        j0 = int(np.searchsorted(t, t_k))
+        x = (t[j0:] - t_k) / tau_s
+        x = x[x < 20.0]  # exp(2 (1 - 20)) ~ 3e-17: the episode is over
+        out[j0: j0 + x.size] += np.outer(x * x * np.exp(2.0 * (1.0 - x)), a_k)
+    return out
 
 
 def simulate_ahrs(params: AhrsParams, truth: TrajectorySample, rng: np.random.Generator) -> np.ndarray:
@@ -305,6 +377,11 @@ def simulate_ahrs(params: AhrsParams, truth: TrajectorySample, rng: np.random.Ge
     dpsi = bias + np.asarray(smooth_random(rng, t0, t1, params.heading_tau_s, params.heading_sigma_deg * d2r)(t))
     dtilt = np.asarray(smooth_random(rng, t0, t1, params.tilt_tau_s, params.tilt_sigma_deg * d2r, dim=2)(t))
     noise = params.noise_deg * d2r * rng.standard_normal((t.size, 3))
+    if params.tilt_transient_rate_hz > 0 and params.tilt_transient_sigma_deg > 0:
+        # Drawn after everything else, so a scenario without transients keeps its stream.
+        dtilt = dtilt + tilt_transients(rng, t, params.tilt_transient_rate_hz,
+                                        params.tilt_transient_sigma_deg * d2r,
+                                        params.tilt_transient_tau_s)
     eul = truth.euler
     return so3.euler_to_dcm(
         eul[:, 0] + dtilt[:, 0] + noise[:, 0],

@@ -128,6 +128,7 @@ def test_table_statistics_on_a_hand_made_geometry():
     assert st["det_pred_u_std_px"] == pytest.approx(e_det[:, 0].std(), abs=1e-6)
     assert st["det_pred_v_mean_px"] == pytest.approx(e_det[:, 1].mean(), abs=1e-6)
     assert 150.0 < st["det_pred_u_mean_px"] < 200.0
+    assert st["det_out_stripe100_frac"] == pytest.approx(np.mean(np.abs(e_det[:, 1]) > 50.0))
     # Table 4: a constant heading bias cancels in the attitude change, so eq. (4) predicts where
     # the previous relative position appears with the current attitude: the error is the
     # target's own motion relative to the tracker
@@ -156,6 +157,14 @@ def test_table_statistics_tracking_error_from_an_attitude_change_error():
     assert abs(st["trk_pred_u_mean_px"]) < 2.0 and st["trk_pred_v_std_px"] < 1.0
     e_det = (uv - _project(C_bad, rho))[np.arange(K) != 3]
     assert st["det_pred_u_std_px"] == pytest.approx(e_det[:, 0].std(), abs=1e-6)
+    # the paper's Section 5.3 probability: a frame without a prediction is outside the stripe
+    assert np.all(np.abs(e_det[:, 1]) < 50.0)
+    assert st["det_out_stripe100_frac"] == pytest.approx(1.0 / K)
+    # a v error beyond 50 px (a pitch error of 3 deg ~ 52 px) puts the frame outside
+    C_pitch = so3.euler_to_dcm(np.zeros(K), np.radians(3.0) * (k % 3 == 0), so3.dcm_to_euler(C_ahrs)[:, 2])
+    st_p = table_statistics(FrameGeometry(np.ones(K, bool), uv, np.linalg.norm(rho, axis=1), C_pitch, rho),
+                            CAM, C_BC, turns=0)
+    assert st_p["det_out_stripe100_frac"] == pytest.approx(np.mean(k % 3 == 0))
 
 
 def test_table_statistics_without_any_target_in_view():
@@ -165,6 +174,7 @@ def test_table_statistics_without_any_target_in_view():
     st = table_statistics(geo, CAM, C_BC, turns=0)
     assert (st["N"], st["N_IN"], st["N_OUT"]) == (5, 0, 5)
     assert np.isnan(st["du_mean_px"]) and np.isnan(st["det_pred_u_std_px"]) and np.isnan(st["trk_pred_v_std_px"])
+    assert np.isnan(st["det_out_stripe100_frac"])
 
 
 # ------------------------------------------------------------------------------ presets
