@@ -11,6 +11,7 @@ This module reads no files: ``coopnav`` builds a :class:`PinholeCamera` from a d
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -101,6 +102,30 @@ class PinholeCamera:
         )
 
     # ------------------------------------------------------------------ distortion
+    def _distort_one(self, x: float, y: float, jacobian: bool = False) -> tuple[float, ...]:
+        """:meth:`distort` of one point on Python floats.
+
+        Returns ``(xd, yd)``, or ``(xd, yd, J00, J01, J10, J11)`` with ``jacobian``. Every
+        expression is written exactly as in the array form of :meth:`distort` (numpy's
+        elementwise operations round like Python's), so both give identical bits.
+        """
+        k1, k2, p1, p2 = self.dist
+        r2 = x * x + y * y
+        radial = 1.0 + k1 * r2 + k2 * r2 * r2
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        if not jacobian:
+            return xd, yd
+        dradial = k1 + 2.0 * k2 * r2  # d radial / d r2
+        return (
+            xd,
+            yd,
+            radial + x * dradial * 2.0 * x + 2.0 * p1 * y + 6.0 * p2 * x,
+            x * dradial * 2.0 * y + 2.0 * p1 * x + 2.0 * p2 * y,
+            y * dradial * 2.0 * x + 2.0 * p1 * x + 2.0 * p2 * y,
+            radial + y * dradial * 2.0 * y + 6.0 * p1 * y + 2.0 * p2 * x,
+        )
+
     def distort(self, xy: np.ndarray, jacobian: bool = False):
         """Apply radial-tangential distortion to normalised coordinates.
 
@@ -117,6 +142,15 @@ class PinholeCamera:
         J : ndarray, shape (..., 2, 2), only if ``jacobian``
         """
         xy = np.asarray(xy, dtype=float)
+        if xy.shape == (2,):
+            # One point (every tracked frame): Python floats, for which numpy's per-call
+            # overhead exceeds the arithmetic. The same expressions in the same order, so the
+            # same IEEE results as the array form below.
+            d = self._distort_one(*xy.tolist(), jacobian)
+            if not jacobian:
+                return np.array(d)
+            xd, yd, j00, j01, j10, j11 = d
+            return np.array([xd, yd]), np.array([[j00, j01], [j10, j11]])
         k1, k2, p1, p2 = self.dist
         x, y = xy[..., 0], xy[..., 1]
         r2 = x * x + y * y
@@ -153,6 +187,15 @@ class PinholeCamera:
         J : ndarray, shape (..., 2, 3), only if ``jacobian``
         """
         p_c = np.asarray(p_c, dtype=float)
+        if p_c.shape == (3,) and not jacobian:
+            # One point (the prediction of every tracked frame): scalar arithmetic, the same
+            # operations as the array form, so the same bits.
+            x, y, z = p_c.tolist()
+            if z > 0:
+                xd, yd = self._distort_one(x / z, y / z)
+            else:  # behind the camera (or NaN): NaN pixels, as np.where(z > 0, z, nan) gives
+                xd = yd = math.nan
+            return np.array([self.fu * xd + self.cu, self.fv * yd + self.cv])
         z = p_c[..., 2]
         with np.errstate(invalid="ignore", divide="ignore"):
             zs = np.where(z > 0, z, np.nan)
@@ -188,6 +231,8 @@ class PinholeCamera:
         ndarray, shape (..., 2)
         """
         uv = np.asarray(uv, dtype=float)
+        if uv.shape == (2,):
+            return np.array(self._undistort_one(uv))
         flat = uv.reshape(-1, 1, 2)
         if flat.shape[0] == 0:
             return uv.copy()
@@ -201,6 +246,26 @@ class PinholeCamera:
             f, J = self.distort(xy, jacobian=True)
             xy = xy - np.linalg.solve(J, (f - xy_d)[..., None])[..., 0]
         return xy.reshape(uv.shape)
+
+    def _undistort_one(self, uv: np.ndarray) -> tuple[float, float]:
+        """:meth:`undistort_normalized` of one pixel, ``uv`` of shape (2,), as two floats.
+
+        The distortion model and the residuals are evaluated on Python floats; OpenCV's start
+        and the 2×2 Newton solves are the very calls of the array form, on arrays of the same
+        shapes, so the result is bit-identical to it.
+        """
+        u, v = uv.tolist()
+        xd, yd = (u - self.cu) / self.fu, (v - self.cv) / self.fv
+        if not any(self.dist):
+            return xd, yd
+        x, y = cv2.undistortPoints(uv.reshape(1, 1, 2), self._K, self._D).reshape(2).tolist()
+        for _ in range(3):
+            fx, fy, j00, j01, j10, j11 = self._distort_one(x, y, jacobian=True)
+            step = np.linalg.solve(np.array([[[j00, j01], [j10, j11]]]),
+                                   np.array([[[fx - xd], [fy - yd]]]))
+            sx, sy = step.reshape(2).tolist()
+            x, y = x - sx, y - sy
+        return x, y
 
     def unproject(self, uv: np.ndarray, jacobian: bool = False):
         """Pixels → unit line-of-sight vectors in the camera frame.
@@ -219,6 +284,8 @@ class PinholeCamera:
         J : ndarray, shape (..., 3, 2), only if ``jacobian``
         """
         uv = np.asarray(uv, dtype=float)
+        if uv.shape == (2,):
+            return self._unproject_one(uv, jacobian)
         xy = self.undistort_normalized(uv)
         ray = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1)
         norm = np.linalg.norm(ray, axis=-1, keepdims=True)
@@ -233,6 +300,24 @@ class PinholeCamera:
         Jl = (eye - los[..., :, None] * los[..., None, :]) / norm[..., None]  # d los / d ray
         Jl = Jl[..., :, :2]  # ray depends on xy only through its first two entries
         return los, Jl @ Jd_inv @ F_inv
+
+    def _unproject_one(self, uv: np.ndarray, jacobian: bool):
+        """:meth:`unproject` of one pixel (shape (2,)): scalar arithmetic where the array
+        form is elementwise, the same numpy calls where it multiplies matrices (their BLAS
+        kernels round differently from Python), hence bit-identical results."""
+        x, y = self._undistort_one(uv)
+        n = math.sqrt(x * x + y * y + 1.0)  # np.linalg.norm of (x, y, 1): the same sum order
+        lx, ly, lz = x / n, y / n, 1.0 / n
+        los = np.array([lx, ly, lz])
+        if not jacobian:
+            return los
+        _, _, j00, j01, j10, j11 = self._distort_one(x, y, jacobian=True)
+        Jd_inv = np.linalg.inv(np.array([[j00, j01], [j10, j11]]))
+        F_inv = np.array([[1.0 / self.fu, 0.0], [0.0, 1.0 / self.fv]])
+        Jl = np.array([[(1.0 - lx * lx) / n, (0.0 - lx * ly) / n, (0.0 - lx * lz) / n],
+                       [(0.0 - ly * lx) / n, (1.0 - ly * ly) / n, (0.0 - ly * lz) / n],
+                       [(0.0 - lz * lx) / n, (0.0 - lz * ly) / n, (1.0 - lz * lz) / n]])
+        return los, Jl[:, :2] @ Jd_inv @ F_inv
 
     def los_covariance(self, uv: np.ndarray, cov_uv: np.ndarray) -> np.ndarray:
         """Map a pixel covariance to the covariance of the unit LOS (rank 2).
@@ -261,6 +346,16 @@ class PinholeCamera:
         ndarray of bool, shape (...)
         """
         uv = np.asarray(uv, dtype=float)
+        if uv.shape == (2,) and isinstance(margin, (int, float)):
+            # One pixel (twice per tracked frame): Python comparisons (False for NaN, as
+            # numpy's), returned as numpy's 0-d result type.
+            u, v = uv.tolist()
+            return np.bool_(
+                (u >= -0.5 + margin)
+                & (u <= self.width - 0.5 - margin)
+                & (v >= -0.5 + margin)
+                & (v <= self.height - 0.5 - margin)
+            )
         with np.errstate(invalid="ignore"):
             return (
                 (uv[..., 0] >= -0.5 + margin)

@@ -56,7 +56,6 @@ __all__ = [
 # A DCM coming from a quaternion or Euler angles is orthonormal to ~1e-15; 1e-6 only rejects
 # matrices that are not rotations at all (wrong array passed, degrees, a transpose of a
 # reflection), never an honest round-off.
-_EYE3 = np.eye(3)
 _ROT_TOL = 1e-6
 
 
@@ -66,7 +65,13 @@ def _finite_array(name: str, x, tail: tuple[int, ...]) -> np.ndarray:
     if a.ndim < len(tail) or a.shape[a.ndim - len(tail):] != tail:
         want = ", ".join(map(str, tail))
         raise ValueError(f"{name}: expected shape (..., {want}), got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if a.ndim == len(tail):
+        # One vector or matrix (every frame of a track): math.isfinite on its few floats
+        # costs less than the np.isfinite + np.all pair of calls.
+        finite = all(map(math.isfinite, a.ravel().tolist()))
+    else:
+        finite = bool(np.isfinite(a).all())
+    if not finite:
         raise ValueError(f"{name}: contains NaN or inf")
     return a
 
@@ -74,10 +79,14 @@ def _finite_array(name: str, x, tail: tuple[int, ...]) -> np.ndarray:
 def _rotation(name: str, C) -> np.ndarray:
     C = _finite_array(name, C, (3, 3))
     if C.shape == (3, 3):
-        # one matrix (every frame of a track): the same test without the batched numpy calls,
-        # which cost more than the arithmetic (the determinant by cofactors)
+        # one matrix (every frame of a track): the same test on Python floats, without the
+        # numpy calls, which cost more than the arithmetic (C Cᵀ is symmetric: its six
+        # distinct entries; the determinant by cofactors). Only the 1e-6 tolerance decides,
+        # so the round-off of a sum order other than BLAS's does not matter.
         a, b, c, d, e, f, g, h, i = C.ravel().tolist()
-        err = float(np.abs(C @ C.T - _EYE3).max())
+        err = max(abs(a * a + b * b + c * c - 1.0), abs(d * d + e * e + f * f - 1.0),
+                  abs(g * g + h * h + i * i - 1.0), abs(a * d + b * e + c * f),
+                  abs(a * g + b * h + c * i), abs(d * g + e * h + f * i))
         det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
         if err > _ROT_TOL or det <= 0.0:
             raise ValueError(f"{name}: not a rotation matrix (orthonormal with det +1)")
@@ -101,6 +110,8 @@ def _finite_scalar(name: str, x, positive: bool = False) -> float:
 
 
 def _positive_int(name: str, x) -> int:
+    if type(x) is int and 0 < x <= 2**53:  # the common case: float(x) would be exact
+        return x
     v = _finite_scalar(name, x, positive=True)
     if v != int(v):
         raise ValueError(f"{name}: {x!r} must be a whole number of pixels")
@@ -351,9 +362,19 @@ def predict_tracking(
     C_nb_prev = _rotation("C_nb_prev", C_nb_prev)
     C_nb_now = _rotation("C_nb_now", C_nb_now)
     C_bc = _rotation("C_bc", C_bc)
-    norm = np.linalg.norm(los_c_prev, axis=-1, keepdims=True)
-    if np.any(norm == 0.0):
-        raise ValueError("los_c_prev: zero vector, the line of sight is undefined")
+    # One prediction (every tracked frame): the vector arithmetic on Python floats, where
+    # numpy's per-call overhead exceeds it. The matrix products stay numpy's (BLAS rounds
+    # them differently from a Python sum), so both paths give the same bits.
+    single = los_c_prev.shape == (3,) and C_nb_prev.shape == C_nb_now.shape == C_bc.shape == (3, 3)
+    if single:
+        x, y, z = los_c_prev.tolist()
+        norm = math.sqrt(x * x + y * y + z * z)  # np.linalg.norm's sum, in its order
+        if norm == 0.0:
+            raise ValueError("los_c_prev: zero vector, the line of sight is undefined")
+    else:
+        norm = np.linalg.norm(los_c_prev, axis=-1, keepdims=True)
+        if np.any(norm == 0.0):
+            raise ValueError("los_c_prev: zero vector, the line of sight is undefined")
     los_prev = los_c_prev / norm
 
     los_n = (C_nb_prev @ C_bc @ los_prev[..., None])[..., 0]  # the paper's bracket in eq. (4)
@@ -370,18 +391,45 @@ def predict_tracking(
         if dt_s < 0.0:
             raise ValueError(f"dt: {dt_s} s must be >= 0")
         rng = np.asarray(range_m, dtype=float)
-        if not np.all(np.isfinite(rng)):
-            raise ValueError("range_m: contains NaN or inf")
-        if np.any(rng <= 0.0):
-            raise ValueError("range_m: must be > 0")
-        rho_n_now = rng[..., None] * los_n + rate * dt_s
-        r_now = np.linalg.norm(rho_n_now, axis=-1, keepdims=True)
-        if np.any(r_now == 0.0):
-            raise ValueError("rho_n_rate: propagates the target onto the tracker (zero range)")
-        los_n = rho_n_now / r_now
+        if single and rng.ndim == 0 and rate.shape == (3,):
+            r = float(rng)
+            if not math.isfinite(r):
+                raise ValueError("range_m: contains NaN or inf")
+            if r <= 0.0:
+                raise ValueError("range_m: must be > 0")
+            (na, nb, nc), (qa, qb, qc) = los_n.tolist(), rate.tolist()
+            pa, pb, pc = r * na + qa * dt_s, r * nb + qb * dt_s, r * nc + qc * dt_s
+            r_now = math.sqrt(pa * pa + pb * pb + pc * pc)
+            if r_now == 0.0:
+                raise ValueError(
+                    "rho_n_rate: propagates the target onto the tracker (zero range)")
+            los_n = np.array([pa / r_now, pb / r_now, pc / r_now])
+        else:
+            if not np.all(np.isfinite(rng)):
+                raise ValueError("range_m: contains NaN or inf")
+            if np.any(rng <= 0.0):
+                raise ValueError("range_m: must be > 0")
+            rho_n_now = rng[..., None] * los_n + rate * dt_s
+            r_now = np.linalg.norm(rho_n_now, axis=-1, keepdims=True)
+            if np.any(r_now == 0.0):
+                raise ValueError(
+                    "rho_n_rate: propagates the target onto the tracker (zero range)")
+            los_n = rho_n_now / r_now
 
     C_cn_now = np.swapaxes(C_bc, -1, -2) @ np.swapaxes(C_nb_now, -1, -2)  # C_cb @ C_bn_k
     los_c = (C_cn_now @ los_n[..., None])[..., 0]
+    if single:
+        a, b, c = los_c.tolist()
+        norm = math.sqrt(a * a + b * b + c * c)
+        los_c = np.array([a / norm, b / norm, c / norm])  # remove round-off drift
+        los_c.setflags(write=False)
+        uv = np.asarray(camera.project(los_c))
+        u_pr, v_pr = uv.tolist() if uv.shape == (2,) else (_frozen(uv[..., 0]),
+                                                            _frozen(uv[..., 1]))
+        in_front = c / norm > 0.0  # NaN pixels behind the camera never look "in image"
+        in_image = in_front and bool(np.asarray(camera.in_image(uv), dtype=bool))
+        return TrackingHint(u_pr=u_pr, v_pr=v_pr, los_c=los_c, in_front=in_front,
+                            in_image=in_image)
     los_c = los_c / np.linalg.norm(los_c, axis=-1, keepdims=True)  # remove round-off drift
     uv, in_front, in_image = _pixel_result(camera, los_c)
     return TrackingHint(
@@ -509,9 +557,10 @@ def expected_target_size_px(range_m, span_m, camera: PinholeCamera) -> np.ndarra
         Non-finite or non-positive range or span, or a span of the wrong shape.
     """
     r = np.asarray(range_m, dtype=float)
-    if not np.all(np.isfinite(r)):
+    one = r.ndim == 0  # one range (every frame): Python floats, cheaper than numpy calls
+    if not (math.isfinite(r.item()) if one else np.all(np.isfinite(r))):
         raise ValueError("range_m: contains NaN or inf")
-    if np.any(r <= 0.0):
+    if (r.item() <= 0.0) if one else np.any(r <= 0.0):
         raise ValueError("range_m: must be > 0")
     s = np.asarray(span_m, dtype=float)
     if s.ndim == 0:
@@ -520,7 +569,12 @@ def expected_target_size_px(range_m, span_m, camera: PinholeCamera) -> np.ndarra
         raise ValueError(
             f"span_m: expected a number or (horizontal, vertical), got shape {s.shape}"
         )
-    if not np.all(np.isfinite(s)) or np.any(s <= 0.0):
+    su, sv = s.tolist()
+    if not (math.isfinite(su) and math.isfinite(sv)) or su <= 0.0 or sv <= 0.0:
         raise ValueError(f"span_m: {s} must be finite and > 0")
+    if one:
+        # s * f / r elementwise, in the same order: the same bits as the array form
+        rv = r.item()
+        return np.array([su * float(camera.fu) / rv, sv * float(camera.fv) / rv])
     f = np.array([camera.fu, camera.fv], dtype=float)
     return s * f / r[..., None]

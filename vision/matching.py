@@ -49,7 +49,8 @@ covariance grows with mismatch, which is the honest direction.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -170,21 +171,42 @@ def subpixel_peak(
     """
     if method not in SUBPIXEL_METHODS:
         raise ValueError(f"subpixel method: {method!r} not in {SUBPIXEL_METHODS}")
-    # Python floats: nine numbers, for which numpy's per-call overhead exceeds the arithmetic
-    # (this runs on every peak of every frame).
     (z00, z01, z02), (z10, z0, z12), (z20, z21, z22) = np.asarray(z, dtype=float).tolist()
+    du, dv, huu, huv, hvv, eu, ev, z_peak = _subpixel9(
+        (z00, z01, z02, z10, z0, z12, z20, z21, z22), method)
+    return du, dv, np.array([[huu, huv], [huv, hvv]]), np.array([eu, ev]), z_peak
+
+
+def _axis_fit(zm: float, zp: float, w0: float, g: float, h: float) -> tuple[float, float]:
+    """Separable 3-point parabola on one axis of :func:`_subpixel9`: (offset, extra variance)."""
+    if not (math.isfinite(zm) and math.isfinite(zp)):
+        return 0.0, 1.0 / 12.0
+    if h < 0 and zm <= w0 and zp <= w0:
+        return min(max(-g / h, -0.5), 0.5), 0.0
+    # A neighbour is higher: the true maximum lies beyond the searched positions.
+    return (0.5 if zp > zm else -0.5), 0.25
+
+
+def _subpixel9(vals: tuple[float, ...], method: str) -> tuple[float, ...]:
+    """:func:`subpixel_peak` of the nine scores ``z.ravel()`` (Python floats; ``method``
+    already checked).
+
+    Python floats: nine numbers, for which numpy's per-call overhead exceeds the arithmetic
+    (this runs on every peak of every frame). Returns ``(du, dv, h_uu, h_uv, h_vv, extra_u,
+    extra_v, z_peak)``; :func:`subpixel_peak` packs the Hessian and the extra variance into
+    arrays.
+    """
+    z00, z01, z02, z10, z0, z12, z20, z21, z22 = vals
     fin = math.isfinite
     # Curvatures of the score itself, for the covariance, whatever the interpolation method.
     gu, huu = _second_diff(z10, z0, z12)
     gv, hvv = _second_diff(z01, z0, z21)
     huv = 0.25 * (z22 - z20 - z02 + z00)
-    hess = np.array([[huu, huv], [huv, hvv]])
     if method == "none":
-        extra = np.array([0.0 if (fin(zm) and fin(zp) and hh < 0) else 1.0 / 12.0
-                          for zm, zp, hh in ((z10, z12, huu), (z01, z21, hvv))])
-        return 0.0, 0.0, hess, extra, float(z0)
+        eu = 0.0 if (fin(z10) and fin(z12) and huu < 0) else 1.0 / 12.0
+        ev = 0.0 if (fin(z01) and fin(z21) and hvv < 0) else 1.0 / 12.0
+        return 0.0, 0.0, huu, huv, hvv, eu, ev, float(z0)
 
-    vals = (z00, z01, z02, z10, z0, z12, z20, z21, z22)
     if method == "gaussian" and all(v > 0 for v in vals if fin(v)) and z0 > 0:
         w00, w01, w02, w10, w0, w12, w20, w21, w22 = (math.log(v) if fin(v) else v for v in vals)
     else:  # log undefined for non-positive scores: the quadratic is the fallback
@@ -193,19 +215,9 @@ def subpixel_peak(
     lg_v, lh_vv = _second_diff(w01, w0, w21)
     lh_uv = 0.25 * (w22 - w20 - w02 + w00)
 
-    def axis(zm: float, zp: float, g: float, h: float) -> tuple[float, float]:
-        """Separable 3-point parabola on one axis; returns (offset, extra variance)."""
-        if not (fin(zm) and fin(zp)):
-            return 0.0, 1.0 / 12.0
-        if h < 0 and zm <= w0 and zp <= w0:
-            return min(max(-g / h, -0.5), 0.5), 0.0
-        # A neighbour is higher: the true maximum lies beyond the searched positions.
-        return (0.5 if zp > zm else -0.5), 0.25
-
-    du, eu = axis(w10, w12, lg_u, lh_uu)
-    dv, ev = axis(w01, w21, lg_v, lh_vv)
-    extra = np.array([eu, ev])
-    if eu == 0.0 and ev == 0.0 and all(fin(x) for x in (lh_uu, lh_uv, lh_vv)):
+    du, eu = _axis_fit(w10, w12, w0, lg_u, lh_uu)
+    dv, ev = _axis_fit(w01, w21, w0, lg_v, lh_vv)
+    if eu == 0.0 and ev == 0.0 and fin(lh_uu) and fin(lh_uv) and fin(lh_vv):
         # Full 2-D Newton step when the surface is concave: it accounts for a tilted
         # (elongated, rotated) peak that the separable fit mis-places.
         det = lh_uu * lh_vv - lh_uv**2
@@ -215,10 +227,10 @@ def subpixel_peak(
             if abs(su) <= 0.75 and abs(sv) <= 0.75:
                 du, dv = min(max(su, -0.5), 0.5), min(max(sv, -0.5), 0.5)
     gain = 0.0
-    if all(fin(x) for x in (huu, huv, hvv)):
+    if fin(huu) and fin(huv) and fin(hvv):
         gain = gu * du + gv * dv + 0.5 * (huu * du * du + 2.0 * huv * du * dv + hvv * dv * dv)
     z_peak = float(min(z0 + max(gain, 0.0), 1.0)) if fin(gain) else float(z0)
-    return du, dv, hess, extra, z_peak
+    return du, dv, huu, huv, hvv, eu, ev, z_peak
 
 
 def ncc_covariance(
@@ -255,11 +267,23 @@ def ncc_covariance(
     H = np.array(hessian, dtype=float)
     if H.shape != (2, 2):
         raise ValueError(f"hessian: expected shape (2, 2), got {H.shape}")
+    e = None if extra_var is None else np.asarray(extra_var, dtype=float).ravel().tolist()
+    return _ncc_cov(nsr, *H.ravel().tolist(), e, scale, floor_px)
+
+
+def _ncc_cov(nsr: float, h00: float, h01: float, h10: float, h11: float, extra_var,
+             scale: float, floor_px: float) -> np.ndarray:
+    """:func:`ncc_covariance` from the noise-to-signal ratio and the Hessian's entries.
+
+    ``extra_var`` is None or a sequence of two floats.
+    """
     # Use the curvature that the surface really has; where an axis is flat or undetermined
     # (peak at an edge, masked neighbour) fall back to a 1 px² unit curvature. One peak per
     # match, every frame: scalar arithmetic, which costs less than the dozen small numpy
     # calls of the matrix form (tests/vision/test_matching.py keeps that form as reference).
-    a00, a01, a10, a11 = (-x if math.isfinite(x) else 0.0 for x in H.ravel().tolist())
+    fin = math.isfinite
+    a00, a01, a10, a11 = (-h00 if fin(h00) else 0.0, -h01 if fin(h01) else 0.0,
+                          -h10 if fin(h10) else 0.0, -h11 if fin(h11) else 0.0)
     bad0, bad1 = not a00 > 1e-9, not a11 > 1e-9
     if bad0 or bad1:  # drop the cross term when an axis is undetermined
         a00, a11 = (1e-9 if bad0 else a00), (1e-9 if bad1 else a11)
@@ -275,7 +299,7 @@ def ncc_covariance(
     if bad1:
         c11, c01, c10 = 1.0, 0.0, 0.0
     if extra_var is not None:
-        e0, e1 = np.asarray(extra_var, dtype=float).ravel().tolist()
+        e0, e1 = extra_var
         c00, c11 = c00 + e0, c11 + e1
     off = 0.5 * (c01 + c10)
     f2 = floor_px * floor_px
@@ -346,9 +370,16 @@ _HAT_CACHE: dict = {}
 _FLAT_CACHE: dict = {}
 
 
-def _flat_template(tpl: np.ndarray) -> bool:
-    """``std(tpl) < 1e-6``, cached by content (a template is matched over many frames)."""
-    key = (tpl.shape, tpl.dtype.str, tpl.tobytes())
+def _content_key(a: np.ndarray) -> tuple:
+    """Cache key of an array's content: shape, dtype and bytes."""
+    return a.shape, a.dtype.str, a.tobytes()
+
+
+def _flat_template(tpl: np.ndarray, key: tuple | None = None) -> bool:
+    """``std(tpl) < 1e-6``, cached by content (a template is matched over many frames);
+    ``key``: ``_content_key(tpl)`` if the caller has it already."""
+    if key is None:
+        key = _content_key(tpl)
     hit = _FLAT_CACHE.get(key)
     if hit is None:
         hit = float(tpl.std()) < 1e-6
@@ -358,16 +389,18 @@ def _flat_template(tpl: np.ndarray) -> bool:
     return hit
 
 
-def _hat_template(tpl: np.ndarray, ksize_wh, polarity: str, shape: str):
-    """``(hat_response(tpl, ...), is_flat)``, cached by content (the same template is
-    matched frame after frame until it is renewed)."""
-    key = (tpl.shape, tpl.dtype.str, tpl.tobytes(), int(ksize_wh[0]), int(ksize_wh[1]),
+def _hat_template(tpl: np.ndarray, ksize_wh, polarity: str, shape: str,
+                  key: tuple | None = None):
+    """``(hat_response(tpl, ...), is_flat, content key of the response)``, cached by content
+    (the same template is matched frame after frame until it is renewed); ``key``:
+    ``_content_key(tpl)`` if the caller has it already."""
+    key = (*(_content_key(tpl) if key is None else key), int(ksize_wh[0]), int(ksize_wh[1]),
            polarity, shape)
     hit = _HAT_CACHE.get(key)
     if hit is None:
         h = hat_response(tpl, ksize_wh, polarity, shape)
         h.setflags(write=False)
-        hit = (h, float(h.std()) < 1e-6)
+        hit = (h, float(h.std()) < 1e-6, _content_key(h))
         if len(_HAT_CACHE) >= _TERMS_CACHE_SIZE:
             _HAT_CACHE.pop(next(iter(_HAT_CACHE)))  # oldest first (insertion order)
         _HAT_CACHE[key] = hit
@@ -378,8 +411,26 @@ _TERMS_CACHE: dict = {}
 _TERMS_CACHE_SIZE = 16
 
 
-def _template_terms(template: np.ndarray):
-    """The template-only terms of :func:`residual_inflation`, cached by content.
+class _Terms(NamedTuple):
+    """Template-only terms of :func:`residual_inflation` (read-only arrays, float64)."""
+
+    T: np.ndarray  # zero-mean template, (h, w)
+    gx: np.ndarray  # its gradients, (h, w)
+    gy: np.ndarray
+    B: np.ndarray  # fit basis [T, ∂T/∂x, ∂T/∂y], (h·w, 3)
+    B_pinv: np.ndarray  # its pseudo-inverse, (3, h·w)
+    G: np.ndarray  # Σ ∇T∇Tᵀ, (2, 2)
+    Gi: np.ndarray  # G⁻¹ (NaN when singular)
+    AA: np.ndarray  # A(d) + A(d)ᵀ per lag, (L, 2, 2)
+    AA4: np.ndarray  # the same as (L, 4)
+    tt_mean: float  # mean(T²)
+    gi_finite: bool  # G⁻¹ exists
+    gi_trace: float  # trace(G⁻¹)
+
+
+def _template_terms(template: np.ndarray, key: tuple | None = None):
+    """The template-only terms of :func:`residual_inflation`, cached by content (``key``:
+    ``_content_key(template)`` if the caller has it already).
 
     A track matches the same template frame after frame until it is renewed, so its
     zero-mean copy, gradients, fit basis ``B = [T, ∂T/∂x, ∂T/∂y]`` with its pseudo-inverse
@@ -388,10 +439,11 @@ def _template_terms(template: np.ndarray):
 
     Returns
     -------
-    (T, gx, gy, B, B_pinv, G, G⁻¹, A(d) + A(d)ᵀ) or None
+    _Terms or None
         None for a flat template; G⁻¹ is NaN when G is singular (det ≤ 0).
     """
-    key = (template.shape, template.dtype.str, template.tobytes())
+    if key is None:
+        key = _content_key(template)
     hit = _TERMS_CACHE.get(key)
     if hit is not None:
         return hit[0]
@@ -405,9 +457,12 @@ def _template_terms(template: np.ndarray):
         G = np.array([[(gx * gx).sum(), (gx * gy).sum()], [(gx * gy).sum(), (gy * gy).sum()]])
         det_ok = np.linalg.det(G) > 0
         Gi = np.linalg.inv(G) if det_ok else np.full((2, 2), np.nan)
-        out = (T, gx, gy, B, np.linalg.pinv(B), G, Gi, _lag_grad(gx, gy))
-        for x in out:
+        AA = _lag_grad(gx, gy)
+        arrays = (T, gx, gy, B, np.linalg.pinv(B), G, Gi, AA, AA.reshape(-1, 4))
+        for x in arrays:
             x.setflags(write=False)
+        out = _Terms(*arrays, float((T * T).mean()), bool(np.isfinite(Gi[0, 0])),
+                     float(Gi[0, 0] + Gi[1, 1]))
     if len(_TERMS_CACHE) >= _TERMS_CACHE_SIZE:
         _TERMS_CACHE.pop(next(iter(_TERMS_CACHE)))  # oldest first (insertion order)
     _TERMS_CACHE[key] = (out,)
@@ -436,30 +491,41 @@ def residual_inflation(patch: np.ndarray, template: np.ndarray) -> float:
     -------
     float
     """
+    return _inflation(patch, template, None)
+
+
+def _inflation(patch: np.ndarray, template: np.ndarray, key: tuple | None) -> float:
+    """:func:`residual_inflation`; ``key``: ``_content_key(template)`` if the caller (the
+    matcher) has it already."""
     if patch.shape != template.shape or min(patch.shape) < 5:
         return 1.0
     P = patch.astype(np.float64)
-    P = P - P.mean()
-    terms = _template_terms(template)
+    # Means as add.reduce / n (what np.mean computes, without its Python wrapper; this runs
+    # on every peak of every frame), P made zero-mean in place on its own copy.
+    P -= np.add.reduce(P, axis=None) / P.size
+    terms = _template_terms(template, key)
     if terms is None:
         return 1.0
-    T, gx, gy, B, B_pinv, G, Gi, AA = terms
     # Residual after the template *and* a small shift of it (its gradients) are fitted: the
     # sub-pixel offset of the integer peak is signal, not residual.
-    coef = B_pinv @ P.ravel()  # the least-squares fit (B's pseudo-inverse, cached)
-    r = (P.ravel() - B @ coef).reshape(P.shape)
-    c0 = float((r * r).mean())
+    coef = terms.B_pinv @ P.ravel()  # the least-squares fit (B's pseudo-inverse, cached)
+    r = (P.ravel() - terms.B @ coef).reshape(P.shape)
+    rr = r * r
+    c0 = float(np.add.reduce(rr, axis=None) / rr.size)
     # No residual to speak of (round-off only): nothing to inflate.
-    if c0 <= 1e-10 * float((T * T).mean()) or not np.isfinite(Gi[0, 0]):
+    if c0 <= 1e-10 * terms.tt_mean or not terms.gi_finite:
         return 1.0
-    S = c0 * G + (_lag_autocorr(r) @ AA.reshape(-1, 4)).reshape(2, 2)  # = _lag_sum(r, gx, gy)
-    ratio = float(np.trace(Gi @ S @ Gi) / (c0 * (Gi[0, 0] + Gi[1, 1])))
+    S = c0 * terms.G + (_lag_autocorr(r) @ terms.AA4).reshape(2, 2)  # = _lag_sum(r, gx, gy)
+    m00, _, _, m11 = (terms.Gi @ S @ terms.Gi).ravel().tolist()
+    ratio = (m00 + m11) / (c0 * terms.gi_trace)  # the trace as np.trace sums it
     return min(max(ratio, 1.0), 25.0)
 
 
-@dataclass(frozen=True)
-class _ScoreMap:
-    """NCC scores of one search, with the geometry to map them back to image pixels."""
+class _ScoreMap(NamedTuple):
+    """NCC scores of one search, with the geometry to map them back to image pixels.
+
+    (A named tuple: built once per search, and cheaper to build than a frozen dataclass.)
+    """
 
     R: np.ndarray  # scores incl. the 1-position ring, NaN where invalid
     xa: int  # top-left position of R[0, 0] in image template-top-left coordinates
@@ -475,6 +541,7 @@ class _ScoreMap:
     n_pix: int  # template pixels
     crop: np.ndarray  # the image pixels read (float32)
     tpl: np.ndarray  # the template (float32)
+    tpl_key: tuple  # its _content_key
 
 
 def hat_response(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str,
@@ -502,6 +569,19 @@ def hat_response(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str,
     if polarity == "bright":
         return cv2.morphologyEx(p, cv2.MORPH_TOPHAT, se, borderType=cv2.BORDER_REPLICATE)
     raise ValueError(f"polarity: {polarity!r} must be 'dark' or 'bright'")
+
+
+def _hat_window(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str, shape: str,
+                rows: slice, cols: slice) -> np.ndarray:
+    """``hat_response(patch, ksize_wh, polarity, shape)[rows, cols]`` (the same values and
+    errors); line elements compute only the pixels the window needs
+    (:func:`vision.morphology._line_hat_window`)."""
+    if shape != "lines":
+        return hat_response(patch, ksize_wh, polarity, shape)[rows, cols]
+    from vision.morphology import _line_hat_window
+
+    p = patch if patch.dtype == np.float32 else patch.astype(np.float32)
+    return _line_hat_window(p, ksize_wh, polarity, rows, cols)
 
 
 _GATE_PEAKS = 48
@@ -564,7 +644,8 @@ def _score_map(image, template, center_bounds, valid_mask, exclude, hat=None, ra
     if th > H or tw > W or th < 1 or tw < 1:
         return "template_too_large"
     tpl = template if template.dtype == np.float32 else template.astype(np.float32)
-    if _flat_template(tpl):
+    tpl_key = _content_key(tpl)  # once for every content-keyed cache of this search
+    if _flat_template(tpl, tpl_key):
         return "flat_template"
     cu, cv_ = template_center(template.shape)
 
@@ -574,15 +655,16 @@ def _score_map(image, template, center_bounds, valid_mask, exclude, hat=None, ra
         x_lo, x_hi, y_lo, y_hi = 0, x_max_img, 0, y_max_img
     else:
         u_lo, u_hi, v_lo, v_hi = (float(b) for b in center_bounds)
-        if not all(np.isfinite((u_lo, u_hi, v_lo, v_hi))):
+        fin = math.isfinite
+        if not (fin(u_lo) and fin(u_hi) and fin(v_lo) and fin(v_hi)):
             return "region_outside_image"
         if (u_hi < -0.5 or v_hi < -0.5 or u_lo > W - 0.5 or v_lo > H - 0.5 or u_lo > u_hi
                 or v_lo > v_hi):
             return "region_outside_image"
-        x_lo = max(int(np.ceil(u_lo - cu - 1e-9)), 0)
-        x_hi = min(int(np.floor(u_hi - cu + 1e-9)), x_max_img)
-        y_lo = max(int(np.ceil(v_lo - cv_ - 1e-9)), 0)
-        y_hi = min(int(np.floor(v_hi - cv_ + 1e-9)), y_max_img)
+        x_lo = max(math.ceil(u_lo - cu - 1e-9), 0)
+        x_hi = min(math.floor(u_hi - cu + 1e-9), x_max_img)
+        y_lo = max(math.ceil(v_lo - cv_ - 1e-9), 0)
+        y_hi = min(math.floor(v_hi - cv_ + 1e-9), y_max_img)
         if x_lo > x_hi or y_lo > y_hi:
             return "region_at_border"
     # One extra position each side (for the sub-pixel fit), where the image allows.
@@ -598,15 +680,19 @@ def _score_map(image, template, center_bounds, valid_mask, exclude, hat=None, ra
         shape = shape[0] if shape else "rect"
         f_x0, f_y0 = max(xa - kw, 0), max(ya - kh, 0)
         f_x1, f_y1 = min(xb + tw + kw, W), min(yb + th + kh, H)
-        F = hat_response(image[f_y0:f_y1, f_x0:f_x1], (kw, kh), pol, shape)
         raw_crop, raw_tpl = crop, tpl
-        crop = F[ya - f_y0 : ya - f_y0 + crop.shape[0], xa - f_x0 : xa - f_x0 + crop.shape[1]]
-        tpl, flat = _hat_template(tpl, (kw, kh), pol, shape)
+        crop = _hat_window(image[f_y0:f_y1, f_x0:f_x1], (kw, kh), pol, shape,
+                           slice(ya - f_y0, ya - f_y0 + crop.shape[0]),
+                           slice(xa - f_x0, xa - f_x0 + crop.shape[1]))
+        tpl, flat, tpl_key = _hat_template(tpl, (kw, kh), pol, shape, tpl_key)
         if flat:
             return "flat_template"
     R = cv2.matchTemplate(crop, tpl, cv2.TM_CCOEFF_NORMED)
     # Flat image patches make the NCC 0/0; OpenCV may return large or non-finite values there.
-    R = np.where(np.isfinite(R) & (R <= 1.0 + 1e-4), R, np.float32(np.nan))
+    ok = np.isfinite(R)
+    ok &= R <= 1.0 + 1e-4
+    if not ok.all():  # usually every score is fine: no copy then
+        R = np.where(ok, R, np.float32(np.nan))
     if hat is not None and raw_min is not None:
         # Intensity gate: contrast blobs of the right shape whose grey-level pattern does not
         # resemble the template at all (inverted or unrelated, NCC below raw_min) are clutter.
@@ -627,18 +713,26 @@ def _score_map(image, template, center_bounds, valid_mask, exclude, hat=None, ra
             if near.any():
                 R = np.where(near, np.float32(np.nan), R)
     return _ScoreMap(R, xa, ya, y_lo - ya, x_lo - xa, y_hi - y_lo + 1, x_hi - x_lo + 1,
-                     x_max_img, y_max_img, cu, cv_, th * tw, crop, tpl)
+                     x_max_img, y_max_img, cu, cv_, th * tw, crop, tpl, tpl_key)
 
 
 def _peak_at(sm: _ScoreMap, ry: int, rx: int, subpixel: str, cov_scale: float,
-             cov_floor_px: float, cov_min_score: float = -np.inf) -> MatchResult:
-    """Refine the score-map position (ry, rx) into a MatchResult."""
+             cov_floor_px: float, cov_min_score: float = -np.inf,
+             score2: float = math.nan) -> MatchResult:
+    """Refine the score-map position (ry, rx) into a MatchResult (``score2`` goes into it)."""
     R = sm.R
-    z = np.full((3, 3), np.nan)
-    r_a, r_b = max(ry - 1, 0), min(ry + 2, R.shape[0])
-    c_a, c_b = max(rx - 1, 0), min(rx + 2, R.shape[1])
-    z[r_a - ry + 1 : r_b - ry + 1, c_a - rx + 1 : c_b - rx + 1] = R[r_a:r_b, c_a:c_b]
-    du, dv, hess, extra, z_peak = subpixel_peak(z, subpixel)
+    if 0 < ry < R.shape[0] - 1 and 0 < rx < R.shape[1] - 1:  # the usual, interior peak
+        z9 = R[ry - 1 : ry + 2, rx - 1 : rx + 2].ravel().tolist()
+    else:
+        z = np.full((3, 3), np.nan)
+        r_a, r_b = max(ry - 1, 0), min(ry + 2, R.shape[0])
+        c_a, c_b = max(rx - 1, 0), min(rx + 2, R.shape[1])
+        z[r_a - ry + 1 : r_b - ry + 1, c_a - rx + 1 : c_b - rx + 1] = R[r_a:r_b, c_a:c_b]
+        z9 = z.ravel().tolist()
+    # Python floats of the float32 scores: exactly the float64 values subpixel_peak reads.
+    du, dv, huu, huv, hvv, eu, ev, z_peak = _subpixel9(z9, subpixel)
+    hess = np.array([[huu, huv], [huv, hvv]])
+    score = z9[4]  # R[ry, rx]
     x_best, y_best = sm.xa + rx, sm.ya + ry
     at_border = x_best in (0, sm.x_max) or y_best in (0, sm.y_max)
     uv_int = (x_best + sm.cu, y_best + sm.cv)
@@ -646,14 +740,18 @@ def _peak_at(sm: _ScoreMap, ry: int, rx: int, subpixel: str, cov_scale: float,
     # The noise-to-signal ratio is read at the interpolated peak height: the integer sample
     # is lower by the sampling loss, which is not noise.
     th, tw = sm.tpl.shape
-    if not float(R[ry, rx]) > cov_min_score:
+    if not score > cov_min_score:
         # The caller will reject this peak: skip the covariance (NaN), the costly part.
         cov = np.full((2, 2), np.nan)
     else:
-        eta = residual_inflation(sm.crop[ry : ry + th, rx : rx + tw], sm.tpl)
-        cov = ncc_covariance(z_peak, hess, sm.n_pix, extra, cov_scale * eta, cov_floor_px)
-    return MatchResult(True, float(R[ry, rx]), uv, uv_int, cov, hess, bool(at_border),
-                       sm.nr * sm.nc, None)
+        eta = _inflation(sm.crop[ry : ry + th, rx : rx + tw], sm.tpl, sm.tpl_key)
+        # ncc_covariance(z_peak, hess, n_pix, extra, ...) without re-reading the arrays;
+        # z_peak is a Python float, for which min/max clip exactly as np.clip does.
+        g = min(max(z_peak, 1e-3), 1.0 - 1e-6)
+        nsr = (1.0 - g * g) / (g * g * max(int(sm.n_pix), 1))
+        cov = _ncc_cov(nsr, huu, huv, huv, hvv, (eu, ev), cov_scale * eta, cov_floor_px)
+    return MatchResult(True, score, uv, uv_int, cov, hess, bool(at_border), sm.nr * sm.nc,
+                       None, score2)
 
 
 def grey_ncc_at(image: np.ndarray, template: np.ndarray, uv_int: tuple[float, float]) -> float:
@@ -732,16 +830,35 @@ def match_template(
     if isinstance(sm, str):
         return _fail(sm)
     core = sm.R[sm.r0 : sm.r0 + sm.nr, sm.c0 : sm.c0 + sm.nc]
-    if not np.isfinite(core).any():
+    # The scores are finite or NaN (_score_map), so the NaN-ignoring maximum is NaN only when
+    # no score is finite, and its first occurrence is np.nanargmax's answer: two cheap calls
+    # instead of np.isfinite(core).any() and np.nanargmax's copy.
+    best = float(np.fmax.reduce(core, axis=None))
+    if best != best:
         return _fail("masked" if (valid_mask is not None or exclude) else "no_finite_score",
                      int(core.size))
-    iy, ix = divmod(int(np.nanargmax(core)), core.shape[1])
-    res = _peak_at(sm, iy + sm.r0, ix + sm.c0, subpixel, cov_scale, cov_floor_px,
-                   cov_min_score)
-    if unique_radius_px is not None and float(core[iy, ix]) > cov_min_score:
+    iy, ix = divmod(int((core == best).argmax()), core.shape[1])
+    score2 = math.nan
+    if unique_radius_px is not None and best > cov_min_score:
         # Only a peak the caller may accept needs its rival (as for the covariance).
-        res = replace(res, score2=second_peak(core, (iy, ix), unique_radius_px))
-    return res
+        score2 = second_peak(core, (iy, ix), unique_radius_px)
+    return _peak_at(sm, iy + sm.r0, ix + sm.c0, subpixel, cov_scale, cov_floor_px,
+                    cov_min_score, score2)
+
+
+_OFFSETS_SQ: dict = {}
+_OFFSETS_MAX = 64  # radii (px) with a cached offset table; larger ones build their block
+
+
+def _offsets_sq(k: int) -> np.ndarray:
+    """``dy² + dx²`` for ``dy, dx`` in ``[-k, k]``, shape (2k+1, 2k+1), read-only, cached."""
+    hit = _OFFSETS_SQ.get(k)
+    if hit is None:
+        d = np.arange(-k, k + 1)
+        hit = d[:, None] ** 2 + d**2
+        hit.setflags(write=False)
+        _OFFSETS_SQ[k] = hit  # k <= _OFFSETS_MAX: a bounded cache
+    return hit
 
 
 def second_peak(scores: np.ndarray, peak_rc: tuple[int, int], radius_px: float) -> float:
@@ -769,14 +886,19 @@ def second_peak(scores: np.ndarray, peak_rc: tuple[int, int], radius_px: float) 
     r0, c0 = int(peak_rc[0]), int(peak_rc[1])
     # Blank the main lobe in a copy (only its bounding block is touched), then one max.
     work = np.where(np.isfinite(scores), scores, -np.inf)
-    k = int(np.floor(radius_px))
+    k = math.floor(radius_px)
     ra, rb = max(r0 - k, 0), min(r0 + k + 1, scores.shape[0])
     ca, cb = max(c0 - k, 0), min(c0 + k + 1, scores.shape[1])
-    yy, xx = np.ogrid[ra:rb, ca:cb]
-    lobe = (yy - r0) ** 2 + (xx - c0) ** 2 <= radius_px * radius_px
-    work[ra:rb, ca:cb][lobe] = -np.inf
+    if k <= _OFFSETS_MAX and 0 <= r0 < scores.shape[0] and 0 <= c0 < scores.shape[1]:
+        # Squared distances of the block from the peak: a cut of the (2k+1)² table of integer
+        # offsets (the same integers as (yy - r0)² + (xx - c0)², without building them).
+        d2 = _offsets_sq(k)[ra - r0 + k : rb - r0 + k, ca - c0 + k : cb - c0 + k]
+    else:
+        yy, xx = np.ogrid[ra:rb, ca:cb]
+        d2 = (yy - r0) ** 2 + (xx - c0) ** 2
+    work[ra:rb, ca:cb][d2 <= radius_px * radius_px] = -np.inf
     best = float(work.max()) if work.size else -np.inf
-    return best if np.isfinite(best) else float("nan")
+    return best if math.isfinite(best) else float("nan")
 
 
 def match_candidates(

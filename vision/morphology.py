@@ -27,7 +27,10 @@ Steps (paper, with our choices in brackets):
    threshold) peaked below 13.5 σ, 95 % of the right ones above 11 σ.]
 4. Exactly one candidate → its centroid [intensity-weighted by the filter response above the
    background level, sub-pixel] is the target position; none → ``'mf_none'``; several →
-   ``'mf_ambiguous'``.
+   ``'mf_ambiguous'``. [The centroid is refined on a box of fixed size around it; when the
+   candidate's strongest pixel lies outside that box, the box starts at that pixel instead:
+   the candidate is then a target merged with a clutter fringe, whose centroid lies between
+   the two.]
 
 Covariance (beyond the paper): the weighted centroid ``c = Σ wᵢxᵢ / Σ wᵢ`` moves by
 ``(xᵢ - c)/W`` per unit of noise on ``wᵢ``, so with white noise σₙ on the filtered image
@@ -38,6 +41,7 @@ with Immerkær's Laplacian-difference operator; k calibrated on synthetic frames
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -128,9 +132,14 @@ def structuring_element_size(
     """
     out = []
     for s in expected_wh_px:
-        if not np.isfinite(s) or s <= 0:
-            raise ValueError(f"expected_wh_px: {expected_wh_px} must be positive and finite")
-        k = max(3, int(np.ceil(se_scale * s)))
+        if type(s) is float:  # the tracker's sizes: math on the float costs less than numpy
+            if not (math.isfinite(s) and s > 0):
+                raise ValueError(f"expected_wh_px: {expected_wh_px} must be positive and finite")
+            k = max(3, math.ceil(se_scale * s))
+        else:
+            if not np.isfinite(s) or s <= 0:
+                raise ValueError(f"expected_wh_px: {expected_wh_px} must be positive and finite")
+            k = max(3, int(np.ceil(se_scale * s)))
         out.append(k + 1 - k % 2)
     return out[0], out[1]
 
@@ -194,9 +203,7 @@ def line_hat_filter(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str)
     -------
     ndarray, shape (h, w), same dtype, non-negative.
     """
-    kw, kh = int(ksize_wh[0]), int(ksize_wh[1])
-    h_line = np.ones((1, max(kw, 1)), np.uint8)
-    v_line = np.ones((max(kh, 1), 1), np.uint8)
+    h_line, v_line = _line_kernels(int(ksize_wh[0]), int(ksize_wh[1]))
     b = cv2.BORDER_REPLICATE
     if polarity == "bright":
         bg = np.maximum(cv2.morphologyEx(patch, cv2.MORPH_OPEN, h_line, borderType=b),
@@ -207,6 +214,66 @@ def line_hat_filter(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str)
                         cv2.morphologyEx(patch, cv2.MORPH_CLOSE, v_line, borderType=b))
         return cv2.subtract(bg, patch)
     raise ValueError(f"polarity: {polarity!r} must be 'dark' or 'bright'")
+
+
+_LINE_KERNELS: dict = {}
+
+
+def _line_kernels(kw: int, kh: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``1 × kw`` and ``kh × 1`` all-ones elements of :func:`line_hat_filter` (cached)."""
+    hit = _LINE_KERNELS.get((kw, kh))
+    if hit is None:
+        if len(_LINE_KERNELS) >= 64:  # sizes follow the range: a few dozen at most
+            _LINE_KERNELS.clear()
+        hit = _LINE_KERNELS[(kw, kh)] = (np.ones((1, max(kw, 1)), np.uint8),
+                                         np.ones((max(kh, 1), 1), np.uint8))
+    return hit
+
+
+def _line_hat_window(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str,
+                     rows: slice, cols: slice) -> np.ndarray:
+    """``line_hat_filter(patch, ksize_wh, polarity)[rows, cols]``, computed on fewer pixels.
+
+    The horizontal line's opening (closing) of a pixel reads only its own row, the vertical
+    line's only its own column, and min/max round nothing. So the horizontal one runs on
+    ``patch[rows, :]`` and the vertical one on ``patch[:, cols]``, each with the very border
+    the full patch gives it: the result is bit-identical to cutting the full filter's output,
+    at about half the work for a window padded by one element on each side (the tracker's
+    search crops).
+
+    Parameters
+    ----------
+    patch : ndarray, shape (h, w), float32 or uint8
+    ksize_wh : (kw, kh)
+    polarity : {'dark', 'bright'}
+    rows, cols : slice
+        The window of the output, in ``patch`` (steps of 1).
+
+    Returns
+    -------
+    ndarray, the window's shape, same dtype, non-negative.
+    """
+    h_line, v_line = _line_kernels(int(ksize_wh[0]), int(ksize_wh[1]))
+    b = cv2.BORDER_REPLICATE
+    if polarity == "bright":
+        op, pick = cv2.MORPH_OPEN, np.maximum
+    elif polarity == "dark":
+        op, pick = cv2.MORPH_CLOSE, np.minimum
+    else:
+        raise ValueError(f"polarity: {polarity!r} must be 'dark' or 'bright'")
+    bg = pick(cv2.morphologyEx(patch[rows, :], op, h_line, borderType=b)[:, cols],
+              cv2.morphologyEx(patch[:, cols], op, v_line, borderType=b)[rows, :])
+    mid = patch[rows, cols]
+    return cv2.subtract(mid, bg) if polarity == "bright" else cv2.subtract(bg, mid)
+
+
+def _hat_filter_window(patch: np.ndarray, ksize_wh: tuple[int, int], polarity: str, shape: str,
+                       rows: slice, cols: slice) -> np.ndarray:
+    """``hat_filter(patch, ksize_wh, polarity, shape)[rows, cols]`` (the same errors); the
+    line elements compute only what the window needs (:func:`_line_hat_window`)."""
+    if shape == "lines":
+        return _line_hat_window(patch, ksize_wh, polarity, rows, cols)
+    return hat_filter(patch, ksize_wh, polarity, shape)[rows, cols]
 
 
 def noise_sigma(patch: np.ndarray) -> float:
@@ -223,6 +290,10 @@ def noise_sigma(patch: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(inner)) / 6.0)
 
 
+_POLARITY_CACHE: dict = {}
+_POLARITY_CACHE_SIZE = 64
+
+
 def template_polarity(
     template: np.ndarray, min_contrast: float = 3.0, core_wh: tuple[float, float] | None = None
 ) -> str:
@@ -236,6 +307,23 @@ def template_polarity(
     h, w = t.shape
     if h < 3 or w < 3:
         return "both"
+    # The tracker asks for the polarity of the same template at every match until it is
+    # renewed: cached by content (and the arguments), the answer being a function of them.
+    # (min_contrast keyed with its type: a numpy float32 one compares in float32)
+    key = (t.shape, t.tobytes(), type(min_contrast), float(min_contrast),
+           None if core_wh is None else (float(core_wh[0]), float(core_wh[1])))
+    hit = _POLARITY_CACHE.get(key)
+    if hit is None:
+        hit = _template_polarity(t, min_contrast, core_wh)
+        if len(_POLARITY_CACHE) >= _POLARITY_CACHE_SIZE:
+            _POLARITY_CACHE.pop(next(iter(_POLARITY_CACHE)))  # oldest first (insertion order)
+        _POLARITY_CACHE[key] = hit
+    return hit
+
+
+def _template_polarity(t: np.ndarray, min_contrast: float, core_wh) -> str:
+    """:func:`template_polarity` of a float32 array of at least 3 × 3 (uncached)."""
+    h, w = t.shape
     cw, ch = (w / 2.0, h / 2.0) if core_wh is None else (float(core_wh[0]), float(core_wh[1]))
     cw, ch = min(max(cw, 1.0), w), min(max(ch, 1.0), h)
     cw0, ch0 = int(round((w - cw) / 2.0)), int(round((h - ch) / 2.0))
@@ -404,7 +492,8 @@ def morphological_detect(
 
     best = None
     for p in tried:
-        F = hat_filter(crop, (kw, kh), p, hat_shape)[ov : ov + ah, ou : ou + aw]
+        F = _hat_filter_window(crop, (kw, kh), p, hat_shape, slice(ov, ov + ah),
+                               slice(ou, ou + aw))
         vals = F[valid] if valid is not None else F.ravel()
         mu, sigma = _stats(vals, stats, sigma_floor)
         thr = mu + n_bh * sigma
@@ -481,6 +570,14 @@ def morphological_detect(
     bw2 = 0.6 * ew + 1.0
     bh2 = 0.6 * eh + 1.0
     cx, cy = cu_l - a_u0, cv_l - a_v0
+    sel = labels == lab
+    # The first box must hold the candidate's strongest response. A target merged with a
+    # clutter fringe (noise of a cloud edge next to it above a threshold that a flat,
+    # saturated sky made low) has its centroid between the two, up to 12 px off the target:
+    # start from the peak, which is the target's, then (docs/vision.md 8.0.5).
+    py, px = divmod(int(np.argmax(np.where(sel, F, -np.inf))), F.shape[1])
+    if abs(px - cx) > bw2 or abs(py - cy) > bh2:
+        cx, cy = float(px), float(py)
     refined = None
     for _ in range(2):
         x0b, x1b = max(int(np.floor(cx - bw2)), 0), min(int(np.ceil(cx + bw2)), aw - 1)
@@ -511,7 +608,6 @@ def morphological_detect(
     # The weights are the filtered image: its background spread (σ_BH) includes clutter
     # residues the white-noise estimate of the raw image does not see.
     sn = max(sn, sigma)
-    sel = labels == lab
     eta = _correlation_inflation(F - mu, ~(labels > 0))
     cov = cov_scale * eta * sn * sn * M + (cov_floor_px**2) * np.eye(2)
     peak = float(F[sel].max())
