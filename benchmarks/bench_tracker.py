@@ -179,35 +179,47 @@ def _templates(arg: str | None) -> str:
     db = OUT / "templates"
     if (db / "index.yaml").exists():
         return str(db)
-    from coopnav.sim.simulate import simulate_flight
     from coopnav.templates import build_template_database
 
-    dirs = []
-    for preset, seed in (("ft1", 7101), ("ft2", 7102), ("ft3", 7103)):
-        d = OUT / "flights" / f"tpl_{preset}_{seed}"
-        if not (d / "flight.yaml").exists():
-            print(f"simulating {d.name} for the development template database ...",
-                  file=sys.stderr)
-            simulate_flight(preset, d, seed=seed, progress=False, overwrite=True)
-        dirs.append(d)
+    dirs = [_cached_flight(OUT / "flights" / f"tpl_{preset}_{seed}", preset, seed)
+            for preset, seed in (("ft1", 7101), ("ft2", 7102), ("ft3", 7103))]
     build_template_database(dirs, db, forbid_seeds=(1001, 2002, 3003))
     return str(db)
+
+
+def _sim_key(preset: str, seed: int, duration_s: float | None) -> str:
+    """What a cached benchmark flight was simulated from: the preset file, the simulator's
+    code, the seed and the duration (a flight simulated before a change of either is stale)."""
+    import hashlib
+
+    from coopnav.paths import data_path
+
+    h = hashlib.sha256(f"{preset}|{seed}|{duration_s}".encode())
+    h.update((data_path("scenarios") / f"{preset}.yaml").read_bytes())
+    for f in sorted((HERE.parent / "coopnav" / "sim").glob("*.py")):
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def _cached_flight(d: Path, preset: str, seed: int, duration_s: float | None = None) -> Path:
+    """``d``, simulated again unless it holds this preset/seed/duration from today's code."""
+    from coopnav.sim.simulate import simulate_flight
+
+    key, stamp = _sim_key(preset, seed, duration_s), d / "bench_key.txt"
+    if not ((d / "flight.yaml").exists() and stamp.exists() and stamp.read_text() == key):
+        print(f"simulating {d.name} ...", file=sys.stderr)
+        simulate_flight(preset, d, seed=seed, duration_s=duration_s, progress=False,
+                        overwrite=True)
+        stamp.write_text(key)
+    return d
 
 
 def _sim_flights(args) -> list[Path]:
     if args.flights:
         return [Path(f) for f in args.flights]
-    from coopnav.sim.simulate import simulate_flight
-
-    out = []
-    for preset, seed in (("ft1", 7001), ("ft2", 7002), ("ft3", 7003)):
-        d = OUT / "flights" / f"{preset}_{seed}_{int(args.duration)}s"
-        if not (d / "flight.yaml").exists():
-            print(f"simulating {d.name} ...", file=sys.stderr)
-            simulate_flight(preset, d, seed=seed, duration_s=args.duration, progress=False,
-                            overwrite=True)
-        out.append(d)
-    return out
+    return [_cached_flight(OUT / "flights" / f"{preset}_{seed}_{int(args.duration)}s", preset,
+                           seed, args.duration)
+            for preset, seed in (("ft1", 7001), ("ft2", 7002), ("ft3", 7003))]
 
 
 def bench_flight(py: Path, flight: Path, templates: str) -> dict:
