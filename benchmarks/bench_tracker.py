@@ -196,7 +196,7 @@ def _sim_key(preset: str, seed: int, duration_s: float | None) -> str:
 
     h = hashlib.sha256(f"{preset}|{seed}|{duration_s}".encode())
     h.update((data_path("scenarios") / f"{preset}.yaml").read_bytes())
-    for f in sorted((HERE.parent / "coopnav" / "sim").glob("*.py")):
+    for f in sorted((HERE.parent / "coopnav" / "sim").rglob("*.py")):  # renderer, GNSS too
         h.update(f.read_bytes())
     return h.hexdigest()
 
