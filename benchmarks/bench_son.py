@@ -6,7 +6,8 @@ Runtime peers, all in the same run on the same flight (one process, one core):
 - ``ins``: the strapdown mechanization + covariance propagation alone (no measurement), i.e.
   what any filter on this IMU must pay;
 - ``ins+los+pr2`` with the ``joseph`` engine (the pure-function Joseph update of
-  :func:`filters.errorstate.correct`) instead of filterpy's ``ExtendedKalmanFilter.update``.
+  :func:`filters.errorstate.correct`) instead of filterpy's ``ExtendedKalmanFilter.update``;
+- ``ins+los+pr2`` without shadow matching (what the city-model constraint costs).
 
 Each configuration is run ``--repeat`` times (default 3) and the fastest wall time is kept
 (the machine is shared: the minimum is the least disturbed). ``realtime_factor`` = flight
@@ -20,6 +21,7 @@ the preset's, a perfect one (no drop-out, no latency), and a degraded one (30 % 
 - ``ins+los+pr2`` RMSE / ``gnss-ins`` RMSE (criterion ≤ 1.5);
 - ``ins`` RMSE / ``ins+los+pr0`` RMSE (criterion ≥ 10; ``ins+los+pr0`` max error reported);
 - degraded-link / perfect-link RMSE of ``ins+los+pr2`` − 1 (criterion < 25 %);
+- ``ins+los+pr2`` without shadow matching (``noSM``: ``--no-shadow``), on the same flights;
 - the same ``ins+los+pr2`` and ``gnss-ins`` with the previous filter design as a peer
   (:data:`LEGACY`: near-constant errors as memory-inflated noise, no Doppler, no bias states),
   on the same flights in the same run.
@@ -57,6 +59,7 @@ def runtime(tmp: Path, seed: int, repeat: int) -> dict:
         "ins": (fl, SonConfig.from_name("ins", los_seed=seed)),
         "ins+los+pr2": (fl, SonConfig.from_name("ins+los+pr2", los_seed=seed)),
         "ins+los+pr2/joseph": (fl, SonConfig.from_name("ins+los+pr2", los_seed=seed, engine="joseph")),
+        "ins+los+pr2/no-shadow": (fl, SonConfig.from_name("ins+los+pr2", los_seed=seed, shadow_enabled=False)),
         "ins+los+pr2/legacy": (fl, SonConfig.from_name("ins+los+pr2", los_seed=seed, **LEGACY)),
         "ins+los+pr4": (fl, SonConfig.from_name("ins+los+pr4", los_seed=seed)),
         "gnss-ins": (twin, SonConfig.from_name("gnss-ins", los_seed=seed)),
@@ -110,6 +113,9 @@ def acceptance(tmp: Path, seeds: list[int]) -> dict:
             s = run_son(twin, cfg).summary
             row["gnss-ins"] = {k: s[k] for k in ("pos_rmse_m", "horiz_rmse_m", "vert_rmse_m", "pos_max_m", "nees_mean",
                                                  "heading_rmse_deg")}
+            s = _run(flights["preset"], "ins+los+pr2", seed, init, shadow_enabled=False)
+            row["pr2_no_shadow"] = {k: s[k] for k in ("pos_rmse_m", "horiz_rmse_m", "vert_rmse_m", "nees_mean",
+                                                      "heading_rmse_deg")}
             for tag in ("perfect", "degraded"):
                 s = _run(flights[tag], "ins+los+pr2", seed, init)
                 row[f"pr2_{tag}"] = {k: s[k] for k in ("pos_rmse_m", "nees_mean", "los_used", "los_rejected")}
@@ -119,6 +125,7 @@ def acceptance(tmp: Path, seeds: list[int]) -> dict:
                 s = _run(f, name, seed, init, **kw)
                 row[f"legacy {name}"] = {k: s[k] for k in ("pos_rmse_m", "nees_mean", "heading_rmse_deg")}
             row["ratio_pr2_gnss"] = row["ins+los+pr2"]["pos_rmse_m"] / row["gnss-ins"]["pos_rmse_m"]
+            row["no_shadow_ratio_pr2_gnss"] = row["pr2_no_shadow"]["pos_rmse_m"] / row["gnss-ins"]["pos_rmse_m"]
             row["legacy_ratio_pr2_gnss"] = (row["legacy ins+los+pr2"]["pos_rmse_m"]
                                             / row["legacy gnss-ins"]["pos_rmse_m"])
             row["ratio_ins_pr0"] = row["ins"]["pos_rmse_m"] / row["ins+los+pr0"]["pos_rmse_m"]
@@ -127,15 +134,16 @@ def acceptance(tmp: Path, seeds: list[int]) -> dict:
             res.append(row)
     print("acceptance (canyon): RMSE m; criteria pr2/gnss <= 1.5, ins/pr0 >= 10, link < 25 %")
     print(f"  {'seed':>5} {'init':<8} {'ins':>9} {'pr0':>6} {'pr0max':>6} {'pr2':>6} {'gnss':>6} {'pr2/gnss':>8} "
-          f"{'ins/pr0':>8} {'perf':>6} {'degr':>6} {'link%':>6} {'hdg2':>5} {'nees2':>6} | {'L pr2':>6} {'L gnss':>6} "
-          f"{'L ratio':>7}")
+          f"{'ins/pr0':>8} {'perf':>6} {'degr':>6} {'link%':>6} {'hdg2':>5} {'nees2':>6} | {'noSM':>6} {'noSM/g':>6} "
+          f"| {'L pr2':>6} {'L gnss':>6} {'L ratio':>7}")
     for r in res:
         print(f"  {r['seed']:>5} {r['init']:<8} {r['ins']['pos_rmse_m']:9.0f} {r['ins+los+pr0']['pos_rmse_m']:6.2f} "
               f"{r['ins+los+pr0']['pos_max_m']:6.1f} {r['ins+los+pr2']['pos_rmse_m']:6.2f} "
               f"{r['gnss-ins']['pos_rmse_m']:6.2f} {r['ratio_pr2_gnss']:8.2f} {r['ratio_ins_pr0']:8.0f} "
               f"{r['pr2_perfect']['pos_rmse_m']:6.2f} {r['pr2_degraded']['pos_rmse_m']:6.2f} "
               f"{r['link_worsening_pct']:6.1f} {r['ins+los+pr2']['heading_rmse_deg']:5.2f} "
-              f"{r['ins+los+pr2']['nees_mean']:6.2f} | {r['legacy ins+los+pr2']['pos_rmse_m']:6.2f} "
+              f"{r['ins+los+pr2']['nees_mean']:6.2f} | {r['pr2_no_shadow']['pos_rmse_m']:6.2f} "
+              f"{r['no_shadow_ratio_pr2_gnss']:6.2f} | {r['legacy ins+los+pr2']['pos_rmse_m']:6.2f} "
               f"{r['legacy gnss-ins']['pos_rmse_m']:6.2f} {r['legacy_ratio_pr2_gnss']:7.2f}")
     return {"seeds": seeds, "rows": res}
 

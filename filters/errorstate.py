@@ -1049,20 +1049,24 @@ class ErrorStateEKF:
             raise ValueError(f"meas: no model registered for {type(meas).__name__}")
         layout = self.layout
         n = layout.dim
+        ekf = self._ekf
+        P = ekf.P
+        P_ro = P.view()
+        P_ro.setflags(write=False)
         ctx = ModelContext(np.array(self._cur[1:4]), self._w_ie_n, self._ecef,
-                           None if self._xb is None else self._block_values())
+                           None if self._xb is None else self._block_values(), P_ro)
         lin = model(self._nominal(), meas, layout, ctx)
         y = np.asarray(lin.y, dtype=float)
         m = y.shape[0]
         if lin.H.shape != (m, n) or lin.R.shape != (m, m):
             raise ValueError(f"model {lin.kind}: inconsistent shapes y {y.shape}, "
                              f"H {lin.H.shape}, R {lin.R.shape}")
-        ekf = self._ekf
-        P = ekf.P
+        if m == 0:  # the model has nothing to apply at this epoch (not counted)
+            return UpdateResult(False, math.nan, 0, lin.kind, lin.tag)
         H, R = lin.H, lin.R
         S = H @ P @ H.T + R
         nis = float(y @ np.linalg.solve(S, y))
-        accepted = nis <= self._threshold(m)
+        accepted = nis <= self._threshold(m) or not lin.gated
         self._count(lin.kind, accepted)
         if lin.tag:
             self._count(f"{lin.kind}:{lin.tag}", accepted)

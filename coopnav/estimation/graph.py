@@ -257,7 +257,8 @@ def run_son(flight_dir, config=None, method: str = "isam2", graph: GraphConfig =
     with Stopwatch() as sw_run:
         # the same streams as the EKF, without the Gauss–Markov states the graph does not model
         # (docs/graph.md)
-        d = sn.son_inputs(flight, config.replace_flat(**sn.NO_STATES), tracks=tracks)
+        # nor the shadow matching (a pseudo-measurement made from the filter's prior, no factor)
+        d = sn.son_inputs(flight, config.replace_flat(**sn.NO_STATES, shadow_enabled=False), tracks=tracks)
         imu, layout, t0 = d.imu, d.layout, d.t0
         clock = ClockNoise.from_allan(config.clock_h0, config.clock_h_minus2)
         t_out_ns = cm.output_times(imu, t0, config.output_rate_hz)

@@ -40,6 +40,12 @@ range bias per tracked satellite) and these measurements, each χ²-gated with c
   ellipsoidal height (the offset is part of the baro's bias).
 - **Magnetometer heading** (:func:`coopnav.estimation.common.mag_headings`), 6° disturbance
   (the canyon walls) with its correlation time.
+- **Shadow matching** (:func:`build_shadow`, model :func:`filters.models.shadow.shadow_match`;
+  on when the flight has a city model ``map.yaml`` and the receiver's sky view
+  ``gnss0/sky.csv``): the satellites used at an epoch and those of the almanac the receiver does
+  not track bound the son's offset across the street, independently of its heading; a
+  moment-matched pseudo-measurement of that offset, applied when the pattern contradicts the
+  filter.
 - **GNSS fix** (a switch, off by default): at epochs with ≥ 4 satellites the receiver's fix
   replaces that epoch's pseudoranges (they are the same information: using both would count it
   twice).
@@ -104,6 +110,7 @@ __all__ = [
     "FatherLosConfig",
     "BaroConfig",
     "SonInitConfig",
+    "ShadowConfig",
     "SonConfig",
     "parse_config",
     "config_from_options",
@@ -113,6 +120,8 @@ __all__ = [
     "father_position_at",
     "PrBuild",
     "build_pseudoranges",
+    "ShadowBuild",
+    "build_shadow",
     "LosBuild",
     "build_father_los",
     "build_baro",
@@ -156,8 +165,8 @@ def parse_config(name: str) -> dict:
     """Read a configuration name.
 
     ``ins`` → IMU only; ``ins+prK`` / ``ins+los+prK`` (K an integer ≥ 0 or ``all``) → IMU +
-    baro + magnetometer + at most K pseudoranges (+ the father LOS); ``gnss-ins`` → all
-    pseudoranges + baro + magnetometer on the full-sky flight.
+    baro + magnetometer + at most K pseudoranges + shadow matching (+ the father LOS);
+    ``gnss-ins`` → all pseudoranges + baro + magnetometer on the full-sky flight.
 
     Parameters
     ----------
@@ -166,7 +175,8 @@ def parse_config(name: str) -> dict:
     Returns
     -------
     dict
-        ``los`` (bool), ``max_pr`` (int or None = all), ``baro``, ``mag`` (bool), ``full_sky``
+        ``los`` (bool), ``max_pr`` (int or None = all), ``baro``, ``mag``, ``shadow`` (shadow
+        matching when the flight allows it; the full-sky twin has no walls), ``full_sky``
         (bool).
 
     Raises
@@ -177,15 +187,15 @@ def parse_config(name: str) -> dict:
     if not isinstance(name, str):
         raise ValueError(f"config: expected a str, got {type(name).__name__}")
     if name == "ins":
-        return {"los": False, "max_pr": 0, "baro": False, "mag": False, "full_sky": False}
+        return {"los": False, "max_pr": 0, "baro": False, "mag": False, "shadow": False, "full_sky": False}
     if name == "gnss-ins":
-        return {"los": False, "max_pr": None, "baro": True, "mag": True, "full_sky": True}
+        return {"los": False, "max_pr": None, "baro": True, "mag": True, "shadow": False, "full_sky": True}
     m = _CONFIG_RE.match(name)
     if m is None:
         raise ValueError(f"config: expected 'ins', 'gnss-ins', 'ins+prK' or 'ins+los+prK' (K = 0, 1, … or "
                          f"'all'), got {name!r}")
     k = None if m["k"] == "all" else int(m["k"])
-    return {"los": m["los"] is not None, "max_pr": k, "baro": True, "mag": True, "full_sky": False}
+    return {"los": m["los"] is not None, "max_pr": k, "baro": True, "mag": True, "shadow": True, "full_sky": False}
 
 
 #: configuration name → its switches (:func:`parse_config`), the rows of ``coopnav compare``
@@ -199,7 +209,7 @@ NO_STATES: dict = {"los_bias_state": False, "baro_bias_state": False, "pr_bias_s
                    "mag_bias_state": False}
 #: The previous design of the filter (:data:`NO_STATES`, no Doppler, its Klobuchar residual
 #: figure), the benchmarks' peer.
-LEGACY: dict = {**NO_STATES, "pr_doppler": False, "pr_iono_frac": 0.5}
+LEGACY: dict = {**NO_STATES, "pr_doppler": False, "pr_iono_frac": 0.5, "shadow_enabled": False}
 
 CONFIGS: dict[str, dict] = {
     name: parse_config(name)
@@ -497,6 +507,51 @@ class BaroConfig:
 
 
 @dataclass(frozen=True)
+class ShadowConfig:
+    """Shadow matching (:mod:`filters.models.shadow`): the satellites the son tracks and those
+    it does not, against the flight's city model (``map.yaml``) and sky view
+    (``gnss0/sky.csv``), bound its position across the street.
+
+    At an epoch, the satellites whose pseudoranges the filter uses are *tracked*, the almanac's
+    satellites above the cut-off that the receiver does not track are *not tracked*, and a
+    satellite the receiver tracks but a ``K``-pseudorange configuration leaves out is not used
+    at all (neither: that configuration stands for a receiver that sees only K).
+
+    Attributes
+    ----------
+    enabled : bool
+        Use it when the flight has both files (a flight without them runs without it).
+    sigma_edge_deg : float
+        Blur of the wall's edge (diffraction, antenna pattern), 1σ, deg.
+    outlier_prob : float
+        Probability that a satellite is tracked or lost against the geometry.
+    apply_above : float
+        Apply an epoch only when the pattern rules out more than this share of the filter's
+        prior (:func:`filters.models.shadow.shadow_match`).
+    shrink_floor : float
+        Smallest posterior/prior variance ratio of one epoch when the prior is already tighter
+        than the constraint alone.
+    """
+
+    enabled: bool = True
+    sigma_edge_deg: float = 0.5
+    outlier_prob: float = 0.02
+    apply_above: float = 0.3
+    shrink_floor: float = 0.9
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f"shadow.enabled: expected a bool, got {self.enabled!r}")
+        _check_pos(self, ("sigma_edge_deg", "shrink_floor"))
+        if not 0.0 <= self.outlier_prob < 0.5:
+            raise ValueError(f"shadow.outlier_prob: must be in [0, 0.5), got {self.outlier_prob!r}")
+        if not 0.0 <= self.apply_above < 1.0:
+            raise ValueError(f"shadow.apply_above: must be in [0, 1), got {self.apply_above!r}")
+        if self.shrink_floor >= 1.0:
+            raise ValueError(f"shadow.shrink_floor: must be in (0, 1), got {self.shrink_floor!r}")
+
+
+@dataclass(frozen=True)
 class SonInitConfig:
     """Initialisation choices.
 
@@ -577,6 +632,9 @@ class SonConfig:
         memory-inflated white model trusts the long-term mean of a 6°, τ 60 s disturbance to
         ~1.5° over 5 min where its actual mean error is ~4°.
     init : SonInitConfig
+    shadow : ShadowConfig
+        Shadow matching against the city model (on when the flight has ``map.yaml`` and
+        ``gnss0/sky.csv``).
     clock_h0, clock_h_minus2 : float
         Allan-variance coefficients of the receiver oscillator (typical TCXO).
     gate_prob : float
@@ -611,6 +669,7 @@ class SonConfig:
     mag_memory_s: float = 20.0
     mag_bias_state: bool = True
     init: SonInitConfig = field(default_factory=SonInitConfig)
+    shadow: ShadowConfig = field(default_factory=ShadowConfig)
     clock_h0: float = 2.0e-19
     clock_h_minus2: float = 2.0e-20
     gate_prob: float = 0.999
@@ -648,7 +707,7 @@ class SonConfig:
     def replace_flat(self, **overrides) -> SonConfig:
         """This configuration with overrides named as in :meth:`from_name` (``pr_doppler`` …)."""
         top: dict = {}
-        sub: dict[str, dict] = {"los": {}, "pr": {}, "baro": {}, "init": {}}
+        sub: dict[str, dict] = {"los": {}, "pr": {}, "baro": {}, "init": {}, "shadow": {}}
         for k, v in overrides.items():
             p = next((p for p in sub if k.startswith(p + "_")), None)
             if p is None:
@@ -668,11 +727,13 @@ class SonConfig:
         """A configuration by name (:func:`parse_config`) with overrides.
 
         Overrides are :class:`SonConfig` fields, or fields of its parts prefixed ``los_``,
-        ``pr_``, ``baro_``, ``init_`` (``los_source``, ``los_seed``, ``pr_memory_s`` …).
+        ``pr_``, ``baro_``, ``init_``, ``shadow_`` (``los_source``, ``los_seed``, ``pr_memory_s``,
+        ``shadow_enabled`` …).
         """
         sw = parse_config(name)
         kw = dict(overrides)
-        parts = {"los": FatherLosConfig(), "pr": PrConfig(), "baro": BaroConfig(), "init": SonInitConfig()}
+        parts = {"los": FatherLosConfig(), "pr": PrConfig(), "baro": BaroConfig(), "init": SonInitConfig(),
+                 "shadow": ShadowConfig()}
         for p in parts:
             if p in kw:
                 parts[p] = kw.pop(p)
@@ -683,6 +744,8 @@ class SonConfig:
                     sub[p][k[len(p) + 1:]] = kw.pop(k)
                     break
         sub["pr"].setdefault("max_pr", sw["max_pr"])
+        if not sw["shadow"]:
+            sub["shadow"].setdefault("enabled", False)
         if not sw["los"]:
             sub["los"]["source"] = "none"
         built = {p: replace(parts[p], **sub[p]) for p in parts}
@@ -885,6 +948,7 @@ class PrBuild:
     replaced_by_fix: int = 0
     bias_sigma_m: dict = field(default_factory=dict)
     rates: list = field(default_factory=list)
+    used_sv: dict = field(default_factory=dict)
 
 
 def _raw_table(flight, vehicle: str):
@@ -966,6 +1030,7 @@ def build_pseudoranges(flight, vehicle: str, cfg: PrConfig, *, skip_epochs_ns=No
     sig = np.sqrt(var_fast + k_b * var_bias)  # the selection's weights
     sig_meas = np.sqrt(var_fast) if bias_states else sig
     meas, hist, replaced = [], {}, 0
+    used_sv: dict = {}
     bias_sigma: dict = {}
     rates = []
     if cfg.doppler:
@@ -995,6 +1060,7 @@ def build_pseudoranges(flight, vehicle: str, cfg: PrConfig, *, skip_epochs_ns=No
             else:
                 rows = _best_geometry(rows, cfg.max_pr, el, raw["azimuth"], sig, cfg)
         hist[len(rows)] = hist.get(len(rows), 0) + 1
+        used_sv[int(t_ns[a])] = tuple(str(raw["sv_id"][i]) for i in rows)
         for i in rows:
             sv = str(raw["sv_id"][i])
             bias_sigma[sv] = max(bias_sigma.get(sv, 0.0), math.sqrt(float(var_sat[i])))
@@ -1010,7 +1076,84 @@ def build_pseudoranges(flight, vehicle: str, cfg: PrConfig, *, skip_epochs_ns=No
                     sat_v_e=(float(raw["sat_vx"][i]), float(raw["sat_vy"][i]), float(raw["sat_vz"][i])),
                     sat_clock_rate_mps=float(clk_rate[i]), sigma_mps=float(sig_r[i]), lever_arm_b=lever))
     return PrBuild(meas, int(np.sum(ok)), dict(sorted(hist.items())), replaced, dict(sorted(bias_sigma.items())),
-                   rates)
+                   rates, used_sv)
+
+
+# ------------------------------------------------------------------------- shadow matching
+
+
+@dataclass(frozen=True)
+class ShadowBuild:
+    """Shadow-matching epochs (:func:`build_shadow`).
+
+    Attributes
+    ----------
+    measurements : list of filters.models.shadow.StreetShadow
+    status : str
+        ``used``, ``off`` (switched off), ``no map`` or ``no sky`` (the flight lacks the file).
+    """
+
+    measurements: list
+    status: str
+
+
+def build_shadow(flight, vehicle: str, cfg: ShadowConfig, prb: PrBuild) -> ShadowBuild:
+    """One :class:`filters.models.shadow.StreetShadow` per epoch of ``gnss0/sky.csv``.
+
+    Tracked = the satellites :func:`build_pseudoranges` used at the epoch; not tracked = the
+    sky's ``tracked == 0`` rows; a tracked satellite left out by ``max_pr`` is not used (see
+    :class:`ShadowConfig`).
+
+    Parameters
+    ----------
+    flight : coopnav.io.Flight
+    vehicle : str
+    cfg : ShadowConfig
+    prb : PrBuild
+        The pseudoranges of the same run (``used_sv``).
+
+    Returns
+    -------
+    ShadowBuild
+
+    Raises
+    ------
+    ValueError
+        ``map.yaml`` with more than one street (naming the file and the field).
+    """
+    from filters.models.shadow import StreetShadow
+
+    city = flight.city_map()
+    if city is None:
+        return ShadowBuild([], "no map")
+    if "gnss0" not in flight.vehicle(vehicle).sensors or not (flight.root / vehicle / "gnss0" / "sky.csv").is_file():
+        return ShadowBuild([], "no sky")
+    streets = city["streets"]
+    if len(streets) != 1:
+        raise ValueError(f"map.yaml: field 'streets': shadow matching supports one street, got {len(streets)}")
+    st = streets[0]
+    sky = flight.table(vehicle, "gnss0/sky")
+    t_ns = np.asarray(sky["t_ns"], dtype=np.int64)
+    sv = np.asarray(sky["sv_id"]).astype(str)
+    el = np.asarray(sky["elevation"], dtype=float)
+    az = np.asarray(sky["azimuth"], dtype=float)
+    trk = np.asarray(sky["tracked"], dtype=int) == 1
+    common = dict(axis_azimuth=math.radians(float(st["axis_azimuth_deg"])), center_ne=tuple(st["center_ne"]),
+                  half_width_m=0.5 * float(st["width_m"]),
+                  wall_top_d_m=float(st["ground_d_m"]) - float(st["wall_height_m"]),
+                  sigma_wall_m=float(st["sigma_wall_m"]), sigma_height_m=float(st["sigma_height_m"]),
+                  sigma_edge_deg=cfg.sigma_edge_deg, outlier_prob=cfg.outlier_prob, apply_above=cfg.apply_above,
+                  shrink_floor=cfg.shrink_floor)
+    out = []
+    bounds = np.flatnonzero(np.r_[True, t_ns[1:] != t_ns[:-1], True])
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        used = set(prb.used_sv.get(int(t_ns[a]), ()))
+        rows = [i for i in range(a, b) if el[i] > 0.0 and (sv[i] in used or not trk[i])]
+        if not rows:
+            continue
+        out.append(StreetShadow(t=float(t_ns[a] * 1e-9), elevation=el[rows], azimuth=az[rows],
+                                visible=np.array([sv[i] in used for i in rows], dtype=bool), **common))
+    return ShadowBuild(out, "used")
 
 
 # -------------------------------------------------------------------------------- father LOS
@@ -1657,6 +1800,8 @@ class SonInputs:
         How the filter started (:func:`initial_son_state`).
     load, build : coopnav.estimation.common.Stopwatch
         Time spent reading the flight and building the streams (``runtime_s`` counts ``build``).
+    shadow : ShadowBuild
+        The shadow-matching epochs (:func:`build_shadow`).
     """
 
     flight: object
@@ -1681,6 +1826,7 @@ class SonInputs:
     init: dict
     load: Stopwatch
     build: Stopwatch
+    shadow: ShadowBuild = ShadowBuild([], "off")
 
 
 def son_inputs(flight_dir, config: SonConfig, *, tracks=None) -> SonInputs:
@@ -1759,6 +1905,10 @@ def son_inputs(flight_dir, config: SonConfig, *, tracks=None) -> SonInputs:
                                        bias_state=father_state)
         else:
             los = LosBuild([], np.zeros(0), {})
+        shadow = (build_shadow(flight, son, config.shadow, prb)
+                  if config.shadow.enabled and not config.full_sky else ShadowBuild([], "off"))
+        meas += shadow.measurements
+        arrival += [m.t for m in shadow.measurements]
         if config.use_los:
             meas += los.measurements
             arr = np.concatenate([np.asarray(arrival, dtype=float), los.arrival])
@@ -1835,7 +1985,7 @@ def son_inputs(flight_dir, config: SonConfig, *, tracks=None) -> SonInputs:
         meas = [m for m, k in zip(meas, keep) if k]
         arr = arr[keep] if arr.size else arr
     return SonInputs(flight, son, father, imu, fixes, ahrs, truth, env, ecef, meas, arr, prb, n_mag, los, fbc,
-                     layout, state0, P0, t0, init_info, sw_load, sw_build)
+                     layout, state0, P0, t0, init_info, sw_load, sw_build, shadow)
 
 
 def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonRun:
@@ -1900,6 +2050,9 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
         "mag_available": n_mag,
         "fix_used": c("gnss_pos", "used"),
         "fix_measurements": n_pr_fix,
+        "shadow": d.shadow.status,
+        "shadow_epochs": len(d.shadow.measurements),
+        "shadow_used": c("shadow", "used"),
         "los_frames": los.frames if config.use_los else {},
         "counts": counts,
         "late_replayed": book["late_replayed"],
@@ -2108,7 +2261,8 @@ def config_from_options(name: str, opts: dict, flight) -> SonConfig:
     opts : dict
         CLI options: ``los`` (None/"auto": vision for a flight with images, else truth),
         ``seed`` (default: the flight's), ``pixel_sigma``, ``engine``, ``gate_prob``,
-        ``output_rate``, ``converge_s``, ``no_baro``, ``no_mag``, ``use_fix``, ``init``.
+        ``output_rate``, ``converge_s``, ``no_baro``, ``no_mag``, ``use_fix``, ``init``,
+        ``no_shadow``.
     flight : coopnav.io.Flight
 
     Returns
@@ -2139,6 +2293,8 @@ def config_from_options(name: str, opts: dict, flight) -> SonConfig:
         overrides["use_mag"] = False
     if opts.get("use_fix"):
         overrides["use_fix"] = True
+    if opts.get("no_shadow"):
+        overrides["shadow_enabled"] = False
     if opts.get("init") is not None:
         overrides["init_mode"] = opts["init"]
     return SonConfig.from_name(name, **overrides)
@@ -2291,6 +2447,8 @@ def add_arguments(estimate_parser, compare_parser) -> None:
         _add_shared(g, p, "--no-mag", action="store_true", dest="no_mag", help="never use the magnetometer heading")
         _add_shared(g, p, "--use-fix", action="store_true", dest="use_fix",
                     help="son: the receiver's fix replaces the pseudoranges at epochs with >= 4 satellites")
+        _add_shared(g, p, "--no-shadow", action="store_true", dest="no_shadow",
+                    help="son: no shadow matching against the flight's city model (map.yaml + gnss0/sky.csv)")
         _add_shared(g, p, "--init", choices=("auto", "fix", "father", "aligned"), default=None,
                     help="son: initialisation from the first fix, the father + LOS, auto (default), or aligned "
                          "(simulation: truth + an error drawn from the aligned covariance)")
@@ -2301,7 +2459,7 @@ def add_arguments(estimate_parser, compare_parser) -> None:
 
 def _opts(args) -> dict:
     keys = ("config", "configs", "max_pseudoranges", "no_los", "los", "seed", "pixel_sigma", "no_baro", "no_mag",
-            "use_fix", "init", "engine", "gate_prob", "output_rate", "converge_s", "out")
+            "use_fix", "no_shadow", "init", "engine", "gate_prob", "output_rate", "converge_s", "out")
     return {k: getattr(args, k) for k in keys if hasattr(args, k)}
 
 
@@ -2314,3 +2472,4 @@ def compare_from_args(args) -> list[dict]:
     """Dispatch target of ``coopnav compare --case son``."""
     opts = _opts(args)
     return compare(args.flight, methods=args.methods, configs=opts.pop("configs", None), **opts)
+

@@ -66,6 +66,8 @@ __all__ = [
 ]
 
 FLIGHT_YAML = "flight.yaml"
+#: the optional city model at the flight's root (YAML kind ``city_map``)
+CITY_MAP_YAML = "map.yaml"
 #: zlib level of the PNG writer. Level 1 encodes a 752x480 frame in ~9 ms against ~40 ms at
 #: OpenCV's default (6) for ~15 % more bytes: the simulator writes hundreds of frames per flight.
 PNG_COMPRESSION = 1
@@ -413,6 +415,10 @@ class FlightWriter:
         return write_yaml(self._path(FLIGHT_YAML), "flight", meta.to_dict(), name=FLIGHT_YAML,
                           fsync=self.fsync)
 
+    def write_city_map(self, data: Mapping[str, Any]) -> Path:
+        """Write ``map.yaml`` (the city model, :func:`read_city_map`)."""
+        return write_yaml(self._path(CITY_MAP_YAML), "city_map", data, name=CITY_MAP_YAML, fsync=self.fsync)
+
     def write_table(self, vehicle: str, stream: str, columns: Mapping[str, Any]) -> Path:
         """Write ``<vehicle>/<stream file>``; for ``cam<k>`` the ``filename`` column may be
         omitted (it becomes ``<t_ns>.png``)."""
@@ -619,6 +625,16 @@ class Flight:
             path = self.root / vehicle / sensor / "sensor.yaml"
             kind_name, _ = SENSOR_YAML_KIND[sensor_prefix(sensor)]
             self._yaml[key] = read_yaml(path, kind_name, name=self.rel(path))
+        return dict(self._yaml[key])
+
+    def city_map(self) -> dict | None:
+        """The checked ``map.yaml`` (the city model), or None when the flight has none."""
+        path = self.root / CITY_MAP_YAML
+        if not path.is_file():
+            return None
+        key = ("city_map",)
+        if key not in self._yaml:
+            self._yaml[key] = read_yaml(path, "city_map", name=self.rel(path))
         return dict(self._yaml[key])
 
     def groundtruth_camera(self, vehicle: str, camera: str = "cam0") -> dict:

@@ -438,6 +438,27 @@ _GNSS_RAW = TableKind(
     "computed from the broadcast ephemeris).",
 )
 
+_GNSS_SKY = TableKind(
+    name="gnss_sky",
+    path="<vehicle>/gnss<k>/sky.csv",
+    columns=(
+        _t(doc="epoch, ns since gps_start"),
+        Column("sv_id", "sv_id", "str", None, "%s", pattern=r"[GRECJIS][0-9]{2}",
+               doc="satellite, RINEX 3 style (as in raw.csv)"),
+        _f("elevation", "elevation", "rad", "%.6f", -_PI / 2, _PI / 2, hint=_DEG_HINT,
+           doc="satellite elevation from the almanac and the receiver's approximate position"),
+        _f("azimuth", "azimuth", "rad", "%.6f", -_PI, 2 * _PI, hint=_DEG_HINT,
+           doc="satellite azimuth, from north towards east"),
+        Column("tracked", "tracked", "int", None, "%d", choices=(0, 1),
+               doc="1: the receiver tracks it (a raw.csv row at this epoch); 0: above the cut-off, not tracked"),
+    ),
+    order="nondecreasing",
+    unique=("t_ns", "sv_id"),
+    doc="The receiver's sky view (UBX-NAV-SAT / NMEA GSV): every satellite of the almanac above the "
+    "elevation cut-off at each epoch, tracked or not. Which satellites a receiver in a street loses "
+    "tells where it is across the street (shadow matching, docs/son.md).",
+)
+
 _CAM = TableKind(
     name="cam",
     path="<vehicle>/cam<k>/data.csv",
@@ -595,7 +616,7 @@ _LABELS = TableKind(
 #: All CSV kinds by name.
 KINDS: dict[str, TableKind] = {
     k.name: k
-    for k in (_IMU, _MAG, _BARO, _AHRS, _GNSS_FIX, _GNSS_RAW, _CAM, _GROUNDTRUTH, _GT_CLOCK,
+    for k in (_IMU, _MAG, _BARO, _AHRS, _GNSS_FIX, _GNSS_RAW, _GNSS_SKY, _CAM, _GROUNDTRUTH, _GT_CLOCK,
               _GT_CAM, _RELATIVE, _LINK, _LABELS)
 }
 
@@ -615,8 +636,8 @@ def resolve_stream(stream: str) -> tuple[str, TableKind]:
     """Map a per-vehicle stream name to its file (relative to the vehicle folder) and kind.
 
     Streams: ``imu0``, ``mag0``, ``baro0``, ``ahrs0``, ``cam0``, ``gnss0/fix``,
-    ``gnss0/raw``, ``groundtruth``, ``groundtruth/clock``, ``groundtruth/cam0`` (any instance
-    number).
+    ``gnss0/raw``, ``gnss0/sky``, ``groundtruth``, ``groundtruth/clock``, ``groundtruth/cam0``
+    (any instance number).
 
     Raises
     ------
@@ -627,7 +648,7 @@ def resolve_stream(stream: str) -> tuple[str, TableKind]:
     m = SENSOR_NAME_RE.match(stream)
     if m is not None and m.group(1) in simple:
         return f"{stream}/data.csv", KINDS[simple[m.group(1)]]
-    m = re.match(r"^(gnss\d+)/(fix|raw)$", stream)
+    m = re.match(r"^(gnss\d+)/(fix|raw|sky)$", stream)
     if m is not None:
         return f"{m.group(1)}/{m.group(2)}.csv", KINDS["gnss_" + m.group(2)]
     if stream == "groundtruth":
@@ -639,18 +660,19 @@ def resolve_stream(stream: str) -> tuple[str, TableKind]:
         return f"groundtruth/{m.group(1)}.csv", KINDS["groundtruth_cam"]
     raise ValueError(
         f"stream {stream!r}: expected imu<k>, mag<k>, baro<k>, ahrs<k>, cam<k>, gnss<k>/fix, "
-        "gnss<k>/raw, groundtruth, groundtruth/clock or groundtruth/cam<k>"
+        "gnss<k>/raw, gnss<k>/sky, groundtruth, groundtruth/clock or groundtruth/cam<k>"
     )
 
 
 def sensor_files(sensor: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """Streams of a declared sensor: ``(required, optional)`` stream names.
 
-    ``gnss0`` requires ``gnss0/fix`` and may have ``gnss0/raw``; the others have one stream.
+    ``gnss0`` requires ``gnss0/fix`` and may have ``gnss0/raw`` and ``gnss0/sky``; the others
+    have one stream.
     """
     prefix = sensor_prefix(sensor)
     if prefix == "gnss":
-        return (f"{sensor}/fix",), (f"{sensor}/raw",)
+        return (f"{sensor}/fix",), (f"{sensor}/raw", f"{sensor}/sky")
     return (sensor,), ()
 
 
@@ -914,11 +936,39 @@ _GT_CAM_YAML = YamlKind(
     doc="True camera extrinsics and timing (simulation only).",
 )
 
+_CITY_MAP_YAML = YamlKind(
+    name="city_map",
+    path="map.yaml",
+    strict=True,
+    keys=(
+        _comment(),
+        Key("streets", "records", keys=(
+            Key("name", "str", doc="street name"),
+            Key("axis_azimuth_deg", "float", "deg", lo=-360.0, hi=360.0,
+                doc="azimuth of the street axis in n, from north towards east"),
+            Key("center_ne", "floats", "m", length=2, lo=-1e6, hi=1e6,
+                doc="a point of the centreline (north, east in n)"),
+            Key("width_m", "float", "m", lo=0.0, hi=1000.0, lo_open=True,
+                doc="distance between the two walls"),
+            Key("wall_height_m", "float", "m", lo=0.0, hi=1000.0, lo_open=True,
+                doc="height of both walls above the ground"),
+            Key("ground_d_m", "float", "m", lo=-1e4, hi=1e4,
+                doc="down coordinate of the street's ground in n (0: the origin's height)"),
+            Key("sigma_wall_m", "float", "m", lo=0.0, hi=100.0, lo_open=True,
+                doc="accuracy of each wall's position, 1-sigma"),
+            Key("sigma_height_m", "float", "m", lo=0.0, hi=100.0, lo_open=True,
+                doc="accuracy of the wall height, 1-sigma"),
+        ), doc="straight streets between two parallel walls (a 2.5-D city model)"),
+    ),
+    doc="City model of the flight area (optional): what the son's shadow matching compares the "
+    "satellites it tracks against (docs/son.md).",
+)
+
 #: All YAML kinds by name.
 YAML_KINDS: dict[str, YamlKind] = {
     k.name: k
     for k in (_FLIGHT, _IMU_YAML, _CAM_YAML, _MAG_YAML, _BARO_YAML, _AHRS_YAML, _GNSS_YAML,
-              _GT_CAM_YAML)
+              _GT_CAM_YAML, _CITY_MAP_YAML)
 }
 
 #: sensor prefix → (YAML kind of its sensor.yaml, whether the file is required).

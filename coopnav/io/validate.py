@@ -265,7 +265,7 @@ class _Validator:
                 self.time_span(rel, cols["t_ns"])
                 if y is not None:
                     rate = y.get("rate_hz")
-                    if kind.name == "gnss_raw":
+                    if kind.name in ("gnss_raw", "gnss_sky"):
                         rate = y.get("raw_rate_hz", rate)
                     self.rate(rel, cols["t_ns"], rate, yaml_rel)
                 if kind.name == "gnss_fix":

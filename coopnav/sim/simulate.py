@@ -62,7 +62,7 @@ from .trajectory import ideal_imu
 __all__ = ["simulate_flight", "SimContext"]
 
 #: Stages of the flight's SeedSequence (order is part of the format of a seed: never reorder).
-_STREAMS = ("motion", "imu", "mag", "baro", "ahrs", "gnss", "link", "camera", "render")
+_STREAMS = ("motion", "imu", "mag", "baro", "ahrs", "gnss", "link", "camera", "render", "map")
 
 
 @dataclass(frozen=True)
@@ -251,7 +251,7 @@ def receiver_config(sc: Scenario, v: VehicleSpec) -> tuple[G.ElevationMask | G.C
         c = sc.canyon
         if not c.raw():
             raise sec.error("mask", "mask: canyon needs a top-level 'canyon' section in the scenario")
-        c.check_keys({"width_m", "wall_height_m", "axis_azimuth_deg"})
+        c.check_keys(_CANYON_KEYS)
         width, height, axis = c.float("width_m"), c.float("wall_height_m"), c.float("axis_azimuth_deg", 0.0)
         try:
             mask = G.CanyonMask(width, height, axis, el_mask)
@@ -281,6 +281,37 @@ def _receiver(ctx: SimContext, v: VehicleSpec, t: np.ndarray) -> tuple[G.Receive
     p_e = ned_to_ecef(p_ant_n, ctx.origin)
     v_e = v_ant_n @ ctx.origin.C_en.T
     return G.ReceiverInput(v.name, t, p_e, v_e, mask, params), p_ant_n
+
+
+_CANYON_KEYS = {"width_m", "wall_height_m", "axis_azimuth_deg", "map_sigma_wall_m", "map_sigma_height_m"}
+
+
+def _city_map(w: FlightWriter, sc: Scenario, rng: np.random.Generator) -> None:
+    """``map.yaml``: the canyon as a city model would give it, i.e. with the model's errors.
+
+    Each wall is displaced by ``N(0, map_sigma_wall_m²)`` and the height by ``N(0,
+    map_sigma_height_m²)`` (defaults 0.5 m and 1.0 m, a 2.5-D city model's accuracy); the
+    file states those σ. A scenario without a canyon writes no map.
+    """
+    c = sc.canyon
+    if not c.raw():
+        return
+    c.check_keys(_CANYON_KEYS)
+    width, height, axis = c.float("width_m"), c.float("wall_height_m"), c.float("axis_azimuth_deg", 0.0)
+    s_wall = c.float("map_sigma_wall_m", 0.5, min=1e-3, max=100.0)
+    s_height = c.float("map_sigma_height_m", 1.0, min=1e-3, max=100.0)
+    d_left, d_right = s_wall * rng.standard_normal(2)  # outward displacement of each wall
+    dh = s_height * rng.standard_normal()
+    a = np.radians(axis)
+    shift = 0.5 * (d_right - d_left)  # the centreline moves towards the right by this
+    w.write_city_map({
+        "comment": "simulated city model: the scenario's canyon with the model's errors drawn",
+        "streets": [{
+            "name": "canyon", "axis_azimuth_deg": axis,
+            "center_ne": [float(-np.sin(a) * shift), float(np.cos(a) * shift)],
+            "width_m": float(max(width + d_left + d_right, 0.1)), "wall_height_m": float(max(height + dh, 0.1)),
+            "ground_d_m": 0.0, "sigma_wall_m": s_wall, "sigma_height_m": s_height}],
+    })
 
 
 def _raw_columns(raw: G.RawObservations, p_rx_e: np.ndarray, t_epochs: np.ndarray) -> dict:
@@ -396,6 +427,10 @@ def _gnss(w: FlightWriter, ctx: SimContext, rng: np.random.Generator, rng_link: 
     for v, rec in zip(vehicles, inputs):
         s = sims[v.name]
         w.write_table(v.name, "gnss0/raw", _raw_columns(s.raw, rec.p_e, t))
+        w.write_table(v.name, "gnss0/sky", {
+            "t_ns": _to_ns(s.truth.sky_t_s), "sv_id": [f"G{int(x):02d}" for x in s.truth.sky_sv_id],
+            "elevation": s.truth.sky_elevation, "azimuth": s.truth.sky_azimuth,
+            "tracked": np.asarray(s.truth.sky_tracked, dtype=int)})
         fix = G.solve_single_point(s.raw, t_s=t)
         fixes[v.name] = fix
         ok = np.asarray(fix.valid, bool)
@@ -749,6 +784,7 @@ def simulate_flight(
         links = ginfo.pop("_links")
         summary.update(ginfo)
         summary.update(_cameras(w, ctx, {"camera": gen("camera"), "render": gen("render")}, images, progress))
+        _city_map(w, sc, gen("map"))
         meta = FlightMeta(
             scenario=sc.name,
             seed=seed,

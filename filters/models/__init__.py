@@ -40,6 +40,10 @@ class Linearization(NamedTuple):
         Measurement family for counters and gating logs (``gnss_pos``, ``los`` …).
     tag : str
         Finer source (deputy name, satellite id); empty when there is none.
+    gated : bool
+        Whether the χ² gate applies (False for a pseudo-measurement built from the prior,
+        :func:`filters.models.shadow.shadow_match`, whose robustness is in its likelihood).
+        A linearisation with 0 rows means "nothing to apply" (not counted).
     """
 
     y: np.ndarray
@@ -47,6 +51,7 @@ class Linearization(NamedTuple):
     R: np.ndarray
     kind: str
     tag: str = ""
+    gated: bool = True
 
 
 class ModelContext(NamedTuple):
@@ -63,18 +68,22 @@ class ModelContext(NamedTuple):
     blocks : mapping of str to ndarray, or None
         Nominal values of the layout's Gauss–Markov blocks (name → shape (size,)); None when the
         layout has none (:class:`filters.errorstate.GaussMarkovBlock`).
+    P : ndarray, shape (n, n), or None
+        The filter's error covariance at the measurement time, read-only (the models whose
+        pseudo-measurement depends on the prior need it: :mod:`filters.models.shadow`).
     """
 
     w_ib_b: np.ndarray
     w_ie_n: np.ndarray
     ecef: object | None = None
     blocks: object | None = None
+    P: np.ndarray | None = None
 
 
 def default_models() -> dict:
     """Registry ``measurement type -> model function`` used when a filter is given none."""
     from filters import measurements as m
-    from filters.models import baro, doppler, gnss, los, mag, pseudorange
+    from filters.models import baro, doppler, gnss, los, mag, pseudorange, shadow
 
     return {
         doppler.PseudorangeRate: doppler.pseudorange_rate,
@@ -85,4 +94,5 @@ def default_models() -> dict:
         m.LosToFather: los.father_los,
         m.Pseudorange: pseudorange.pseudorange,
         m.BaroAltitude: baro.altitude,
+        shadow.StreetShadow: shadow.shadow_match,
     }

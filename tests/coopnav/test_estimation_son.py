@@ -71,9 +71,12 @@ def slow_link(tmp_path_factory):
 def test_config_names_parse():
     assert list(CONFIGS) == ["ins", *(f"ins+pr{k}" for k in range(5)), *(f"ins+los+pr{k}" for k in range(5)),
                              "gnss-ins"]
-    assert parse_config("ins") == {"los": False, "max_pr": 0, "baro": False, "mag": False, "full_sky": False}
+    assert parse_config("ins") == {"los": False, "max_pr": 0, "baro": False, "mag": False, "shadow": False,
+                                   "full_sky": False}
+    assert not SonConfig.from_name("ins").shadow.enabled and SonConfig.from_name("ins+pr0").shadow.enabled
     assert parse_config("ins+pr3")["max_pr"] == 3 and not parse_config("ins+pr3")["los"]
-    assert parse_config("ins+los+pr0") == {"los": True, "max_pr": 0, "baro": True, "mag": True, "full_sky": False}
+    assert parse_config("ins+los+pr0") == {"los": True, "max_pr": 0, "baro": True, "mag": True, "shadow": True,
+                                           "full_sky": False}
     assert parse_config("ins+los+prall")["max_pr"] is None
     g = parse_config("gnss-ins")
     assert g["full_sky"] and g["max_pr"] is None and not g["los"]

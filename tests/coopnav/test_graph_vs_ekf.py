@@ -44,9 +44,9 @@ def son_runs(sim_flight):
     flight = Flight.open(path)
     cfg = sn.config_from_options("ins+los+pr2", {"los": "truth"}, flight)
     # the graph solves the son's model without the Gauss–Markov bias states (sn.NO_STATES,
-    # built by the same sn.son_inputs, Doppler included); the EKF of that model is its
+    # nor the shadow matching, built by the same sn.son_inputs, Doppler included); the EKF of that model is its
     # like-for-like peer, the full EKF is kept apart
-    legacy = cfg.replace_flat(**sn.NO_STATES)
+    legacy = cfg.replace_flat(**sn.NO_STATES, shadow_enabled=False)
     return path, {"ekf": sn.run_son(flight, legacy), "ekf_full": sn.run_son(flight, cfg),
                   "isam2": gr.run_son(flight, cfg, "isam2"), "batch": gr.run_son(flight, cfg, "batch")}
 

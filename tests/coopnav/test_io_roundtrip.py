@@ -189,7 +189,7 @@ def test_yaml_round_trip(tmp_path):
              "groundtruth": "groundtruth_camera"}
     seen = set()
     for rel, data in s.yamls.items():
-        kind = kinds[rel.split("/")[1]]
+        kind = "city_map" if rel == "map.yaml" else kinds[rel.split("/")[1]]
         seen.add(kind)
         back = read_yaml(s.root / rel, kind)
         for k, v in data.items():
@@ -285,8 +285,10 @@ def test_summarize_flight(tmp_path):
     raw = chief["streams"]["gnss0/raw"]
     assert raw["rows"] == 32 and raw["epochs"] == 8 and raw["rate_hz"] == pytest.approx(1.0)
     assert set(chief["streams"]) == {"imu0", "mag0", "baro0", "ahrs0", "gnss0/fix", "gnss0/raw",
-                                     "cam0", "groundtruth", "groundtruth/clock",
+                                     "gnss0/sky", "cam0", "groundtruth", "groundtruth/clock",
                                      "groundtruth/cam0"}
+    sky = chief["streams"]["gnss0/sky"]
+    assert sky["rows"] == 40 and sky["epochs"] == 8
     assert chief["images"]["cam0"] == {"count": 3, "width": 40, "height": 30}
     assert chief["labels"]["cam0"]["rows"] == 3
     assert set(summ["vehicles"]["deputy"]["streams"]) == {"imu0", "gnss0/fix"}

@@ -212,6 +212,13 @@ def build_flight(root: Path, *, fsync: bool = False, roll_amplitude: float = 0.3
         "azimuth": rng.uniform(0.0, 6.2, m),
     }
     table("chief", "gnss0/raw", raw)
+    # the sky view: the tracked four plus one satellite above the cut-off that is not tracked
+    t_sky = np.repeat(te, svs.size + 1)
+    sky = {"t_ns": t_sky, "sv_id": np.tile(np.r_[svs, ["G30"]], te.size),
+           "elevation": np.tile([0.9, 0.5, 0.3, 1.2, 0.7], te.size),
+           "azimuth": np.tile([0.1, 1.9, 3.3, 4.0, 5.5], te.size),
+           "tracked": np.tile([1, 1, 1, 1, 0], te.size)}
+    table("chief", "gnss0/sky", sky)
 
     syaml("chief", "cam0", CAM_YAML)
     for tt in FRAME_T:
@@ -241,6 +248,11 @@ def build_flight(root: Path, *, fsync: bool = False, roll_amplitude: float = 0.3
     gcam = {"T_BS_true": T_true, "time_offset_true_s": 0.003, "jitter_std_s": 2e-5}
     p = w.write_groundtruth_camera("chief", gcam)
     s.yamls[p.relative_to(root).as_posix()] = gcam
+    city = {"comment": "one street", "streets": [
+        {"name": "main", "axis_azimuth_deg": 12.5, "center_ne": [3.0, -4.5], "width_m": 18.0,
+         "wall_height_m": 40.0, "ground_d_m": 1.5, "sigma_wall_m": 0.5, "sigma_height_m": 1.0}]}
+    p = w.write_city_map(city)
+    s.yamls[p.relative_to(root).as_posix()] = city
 
     labels = {
         "t_ns": np.array(FRAME_T, dtype=np.int64), "target": ["deputy"] * 3,

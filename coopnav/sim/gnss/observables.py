@@ -10,7 +10,7 @@ noise, ambiguities) are drawn per receiver (:func:`simulate_receiver`).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -645,6 +645,11 @@ class GnssTruth:
         True L1 ionospheric (group) and tropospheric delays, m.
     code_multipath_m, phase_multipath_m, code_noise_m : (N,)
         The receiver errors in the row, m.
+    sky_t_s, sky_sv_id, sky_elevation, sky_azimuth, sky_tracked : (M,)
+        The receiver's view of the almanac (what a u-blox UBX-NAV-SAT message reports, written
+        to ``gnss0/sky.csv``): every healthy satellite above the cut-off at every epoch, its
+        elevation and azimuth (rad) and whether it is tracked (in raw.csv). Not truth as such:
+        a receiver knows it from the almanac and its approximate position.
     """
 
     t_s: np.ndarray
@@ -660,6 +665,11 @@ class GnssTruth:
     code_multipath_m: np.ndarray
     phase_multipath_m: np.ndarray
     code_noise_m: np.ndarray
+    sky_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sky_sv_id: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    sky_elevation: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sky_azimuth: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sky_tracked: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -902,8 +912,16 @@ def simulate_receiver(
         sv_clock_error_m=sv_clk_err[kk, ss], iono_m=iono_true[kk, ss],
         tropo_m=tropo_true[kk, ss], code_multipath_m=mp_code[kk, ss],
         phase_multipath_m=mp_phase[kk, ss], code_noise_m=n_code[kk, ss],
+        **_sky(t_s, alm.prn, elevation, azimuth, visible, receiver.mask.elevation_mask_deg),
     )
     return raw, truth
+
+
+def _sky(t_s, prn, elevation, azimuth, visible, cutoff_deg: float) -> dict:
+    """The almanac view of :class:`GnssTruth` (``sky_*``): satellites above the cut-off."""
+    kk, ss = np.nonzero(elevation > np.radians(cutoff_deg))
+    return {"sky_t_s": t_s[kk], "sky_sv_id": prn[ss], "sky_elevation": elevation[kk, ss],
+            "sky_azimuth": azimuth[kk, ss], "sky_tracked": visible[kk, ss]}
 
 
 def simulate_gnss(

@@ -1,0 +1,280 @@
+"""GNSS shadow matching in a straight street: which satellites are tracked tells where the
+receiver is across the street.
+
+A satellite at elevation ``el`` and azimuth ``az`` clears the wall on its side of a street of
+half-width ``w`` (axis azimuth ``α``, centreline at cross-track offset 0, positive to the right
+of the axis direction) only when the horizontal distance to that wall exceeds
+``A·k``, with ``A = H − h`` the wall top above the antenna and ``k = |sin(az − α)| / tan el``.
+For a receiver at cross-track offset ``s`` that is
+
+- a satellite to the right (``sin(az − α) > 0``, side ``σ = +1``): visible ⇔ ``s < b = w − A k``;
+- to the left (``σ = −1``): visible ⇔ ``s > b = −(w − A k)``;
+
+i.e. visible ⇔ ``σ (b − s) > 0``. Each tracked satellite is an upper or lower bound on ``s``,
+each satellite of the almanac that is above the horizon but not tracked the opposite bound —
+whatever the heading: this is what a camera LOS to a father ahead along the street cannot give
+(docs/son.md, "What is observable").
+
+The model. The threshold ``b`` is uncertain: the filter's height (``P_hh``), the map's wall
+height (``σ_H``) and the signal's edge (diffraction and the antenna's pattern blur the wall's
+edge by ``σ_el``) give ``σ_b² = k² (σ_H² + P_hh) + (A |sin(az − α)| / sin² el)² σ_el²``, and a
+satellite may be tracked or lost against the geometry (a reflection, a fade) with probability
+``ε``: ``P(visible | s) = ε + (1 − 2ε) Φ(σ (b − s) / σ_b)``. The satellites of one side share
+that wall's position error (``σ_wall``, the map): the product of their terms and of the wall
+itself (the antenna is on the street's side of it) is convolved with ``N(0, σ_wall²)`` once;
+the epoch's likelihood is the product of the two walls' (:func:`likelihood`).
+
+The update. The likelihood is not Gaussian (a product of steps), and it is nearly the same at
+every epoch (the satellites move by ~0.01°/s). The model computes, on a grid over the street,
+the posterior of ``s`` under the filter's Gaussian marginal ``N(ŝ, P_ss)`` and returns the
+scalar pseudo-measurement of ``s`` whose Kalman update gives that posterior's mean and variance
+(moment matching, as in the truncated-density approach to inequality constraints). Applying
+the same constraint at every epoch would shrink the variance without new information (a
+Gaussian truncated to ``±√3σ`` keeps 66 % of its variance, every time) and count the map's
+error once per epoch. Hence two rules:
+
+- an epoch is applied only when the pattern rules out more than ``apply_above`` of the prior
+  (``1 − ∫ prior·L / max L``): once the estimate agrees with the pattern nothing more is
+  taken from it, until the other measurements or the drift move the estimate out again;
+- the posterior variance is floored at the variance of the likelihood alone over the street
+  (what the constraint itself says: ``width²/12`` for a sharp interval) or, when the prior is
+  already tighter than that, at ``shrink_floor · P_ss``; it is also capped at
+  ``shrink_floor · P_ss`` so that the pseudo-measurement's noise is finite.
+
+``ctx.P`` (the filter's error covariance at the measurement time) is required: the pseudo-
+measurement depends on the prior by construction, and it is exempt from the χ² gate
+(``Linearization.gated = False``): the outlier probability ``ε`` is its robustness.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import ndtr
+
+from filters.models import Linearization, ModelContext
+
+__all__ = ["StreetShadow", "shadow_match", "cross_track_offset", "likelihood", "SHADOW_GRID"]
+
+#: grid points of the posterior over the cross-track offset
+SHADOW_GRID = 401
+
+
+def _vec(name: str, value, n: int | None = None, dtype=float) -> np.ndarray:
+    a = np.array(value, dtype=dtype)
+    if a.ndim != 1 or (n is not None and a.shape[0] != n):
+        raise ValueError(f"StreetShadow.{name}: expected a 1-D array{'' if n is None else f' of {n}'}, "
+                         f"got shape {a.shape}")
+    if dtype is float and not np.all(np.isfinite(a)):
+        raise ValueError(f"StreetShadow.{name}: contains NaN or inf")
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)  # arrays: compare fields explicitly
+class StreetShadow:
+    """The satellites tracked and not tracked at one epoch, against a straight street.
+
+    Parameters
+    ----------
+    t : float
+        Epoch, s.
+    axis_azimuth : float
+        Street axis azimuth in ``n``, rad.
+    center_ne : (2,) m
+        A point of the street's centreline (north, east in ``n``).
+    half_width_m : float
+        Half the street's width, m (> 0).
+    wall_top_d_m : float
+        Down coordinate of the wall tops in ``n``, m (negative: above the origin).
+    elevation, azimuth : (S,) rad
+        The satellites' elevation (> 0) and azimuth in ``n``.
+    visible : (S,) bool
+        Tracked (True) or above the horizon and not tracked (False).
+    sigma_wall_m, sigma_height_m : float
+        Map accuracy: each wall's position and the wall height, 1σ, m.
+    sigma_edge_deg : float
+        Blur of the wall's edge seen from the antenna (diffraction, antenna pattern), 1σ, deg.
+    outlier_prob : float
+        ``ε``: probability that a satellite is tracked or lost against the geometry, in [0, 0.5).
+    shrink_floor : float
+        Smallest posterior-to-prior variance ratio one epoch may impose when the prior is
+        already tighter than the constraint alone, in (0, 1): also the largest, so that an
+        applied epoch always has a finite noise.
+    """
+
+    t: float
+    axis_azimuth: float
+    center_ne: np.ndarray
+    half_width_m: float
+    wall_top_d_m: float
+    elevation: np.ndarray
+    azimuth: np.ndarray
+    visible: np.ndarray
+    sigma_wall_m: float = 0.5
+    sigma_height_m: float = 1.0
+    sigma_edge_deg: float = 0.5
+    outlier_prob: float = 0.02
+    shrink_floor: float = 0.9
+    apply_above: float = 0.3
+
+    def __post_init__(self) -> None:
+        for name in ("t", "axis_azimuth", "half_width_m", "wall_top_d_m", "sigma_wall_m", "sigma_height_m",
+                     "sigma_edge_deg", "outlier_prob", "shrink_floor", "apply_above"):
+            v = getattr(self, name)
+            try:
+                x = float(v)
+            except (TypeError, ValueError):
+                raise ValueError(f"StreetShadow.{name}: not a number ({v!r})") from None
+            if not math.isfinite(x):
+                raise ValueError(f"StreetShadow.{name}: not finite ({x})")
+            object.__setattr__(self, name, x)
+        if not self.half_width_m > 0.0:
+            raise ValueError(f"StreetShadow.half_width_m: must be > 0, got {self.half_width_m}")
+        for name in ("sigma_wall_m", "sigma_height_m", "sigma_edge_deg"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"StreetShadow.{name}: must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.outlier_prob < 0.5:
+            raise ValueError(f"StreetShadow.outlier_prob: must be in [0, 0.5), got {self.outlier_prob}")
+        if not 0.0 < self.shrink_floor < 1.0:
+            raise ValueError(f"StreetShadow.shrink_floor: must be in (0, 1), got {self.shrink_floor}")
+        object.__setattr__(self, "center_ne", _vec("center_ne", self.center_ne, 2))
+        el = _vec("elevation", self.elevation)
+        S = el.shape[0]
+        object.__setattr__(self, "elevation", el)
+        object.__setattr__(self, "azimuth", _vec("azimuth", self.azimuth, S))
+        vis = np.array(self.visible)
+        if vis.shape != (S,) or vis.dtype != bool:
+            raise ValueError(f"StreetShadow.visible: expected a bool array of {S}, got {vis.dtype} {vis.shape}")
+        vis.setflags(write=False)
+        object.__setattr__(self, "visible", vis)
+        if S and not (np.all(el > 0.0) and np.all(el < 0.5 * math.pi)):
+            raise ValueError("StreetShadow.elevation: every elevation must be in (0, 90) deg")
+
+    @property
+    def cross_axis_n(self) -> np.ndarray:
+        """Unit vector of increasing cross-track offset (to the right of the axis), NED, (3,)."""
+        a = self.axis_azimuth
+        return np.array([-math.sin(a), math.cos(a), 0.0])
+
+
+def cross_track_offset(p_n: np.ndarray, meas: StreetShadow) -> float:
+    """Signed cross-track offset of ``p_n`` (NED, m) from the street's centreline, m."""
+    e = meas.cross_axis_n
+    return float(e[0] * (p_n[0] - meas.center_ne[0]) + e[1] * (p_n[1] - meas.center_ne[1]))
+
+
+def _gauss_smooth(L: np.ndarray, ds: float, sigma: float) -> np.ndarray:
+    """``L`` convolved with ``N(0, σ²)`` on a uniform grid of spacing ``ds`` (edges extended)."""
+    r = int(math.ceil(4.0 * sigma / ds))
+    if r == 0:
+        return L
+    x = np.arange(-r, r + 1) * ds
+    ker = np.exp(-0.5 * (x / sigma) ** 2)
+    ker /= ker.sum()
+    return np.convolve(np.pad(L, r, mode="edge"), ker, mode="valid")
+
+
+def likelihood(meas: StreetShadow, s: np.ndarray, h_above_wall_m: float, var_h: float) -> np.ndarray:
+    """``P(pattern | s)`` on a uniform grid of cross-track offsets (up to a constant).
+
+    The satellites of one side share that wall's map error: their product is convolved with
+    ``N(0, σ_wall²)`` (counting it once per satellite instead would make several edges near
+    each other look sharper than the map allows).
+
+    Parameters
+    ----------
+    meas : StreetShadow
+    s : (G,) m
+        Cross-track offsets, uniformly spaced, increasing.
+    h_above_wall_m : float
+        ``A``: wall top above the antenna, m (≤ 0: above the walls, no information).
+    var_h : float
+        The filter's height variance, m².
+
+    Returns
+    -------
+    (G,) ndarray
+        Likelihood, the street's own bound included; all ones when nothing is informative.
+    """
+    s = np.asarray(s, dtype=float)
+    A = float(h_above_wall_m)
+    if A <= 0.0:
+        return np.ones_like(s)
+    ds = float(s[1] - s[0]) if s.size > 1 else 1.0
+    w = meas.half_width_m
+    sw = meas.sigma_wall_m
+    el, rel = meas.elevation, meas.azimuth - meas.axis_azimuth
+    sin_rel = np.sin(rel)
+    k = np.abs(sin_rel) / np.tan(el)
+    db_del = A * np.abs(sin_rel) / np.sin(el) ** 2
+    sig_b = np.sqrt(k**2 * (meas.sigma_height_m**2 + var_h) + (db_del * math.radians(meas.sigma_edge_deg)) ** 2)
+    eps = meas.outlier_prob
+    out = np.ones_like(s)
+    for side in (1.0, -1.0):
+        # the antenna is on the street's side of this wall: a sharp bound moved by the map error
+        Ls = (w - side * s > 0.0).astype(float)
+        b_side = side * (w - A * k)
+        for i in np.flatnonzero((np.sign(sin_rel) == side) & (np.abs(sin_rel) > 1e-6)):
+            p = ndtr(side * (b_side[i] - s) / max(sig_b[i], 1e-3))
+            Ls *= eps + (1.0 - 2.0 * eps) * (p if meas.visible[i] else 1.0 - p)
+        out *= _gauss_smooth(Ls, ds, sw)
+    return out
+
+
+def shadow_match(state, meas: StreetShadow, layout, ctx: ModelContext) -> Linearization:
+    """Moment-matched pseudo-measurement of the cross-track offset.
+
+    Parameters
+    ----------
+    state : filters.ins.NavState
+    meas : StreetShadow
+    layout : filters.errorstate.StateLayout
+    ctx : ModelContext
+        ``P``: the filter's error covariance at ``meas.t`` (required).
+
+    Returns
+    -------
+    Linearization
+        ``y`` (1,) m, ``H`` (1, n) = the cross-track direction on ``δp``, ``R`` (1, 1) m²;
+        empty (0 rows) when the epoch brings nothing; ``gated=False``.
+    """
+    n = layout.dim
+    empty = Linearization(np.zeros(0), np.zeros((0, n)), np.zeros((0, 0)), "shadow", gated=False)
+    if ctx.P is None:
+        raise ValueError("shadow_match: needs the filter's covariance in ModelContext.P")
+    p = layout.p
+    e = meas.cross_axis_n
+    P_pp = np.asarray(ctx.P)[p, p]
+    s0 = cross_track_offset(state.p_n, meas)
+    P0 = float(e @ P_pp @ e)
+    var_h = float(P_pp[2, 2])
+    A = -meas.wall_top_d_m + float(state.p_n[2])  # wall top above the antenna (down axis)
+    if A <= 0.0 or not P0 > 0.0:
+        return empty
+    w = meas.half_width_m
+    s = np.linspace(-w - 4.0 * meas.sigma_wall_m, w + 4.0 * meas.sigma_wall_m, SHADOW_GRID)
+    L = likelihood(meas, s, A, var_h)
+    prior = np.exp(-0.5 * (s - s0) ** 2 / P0)
+    post = prior * L
+    zp, z = prior.sum(), post.sum()
+    Lmax = float(L.max())
+    if not (z > 0.0 and zp > 0.0 and Lmax > 0.0) or not np.all(np.isfinite(post)):
+        return empty
+    # the share of the prior the pattern rules out: small once an earlier epoch applied it
+    if 1.0 - z / (zp * Lmax) < meas.apply_above:
+        return empty
+    m1 = float(post @ s / z)
+    V1 = float(post @ (s - m1) ** 2 / z)
+    # never tighter than what the constraint alone says over the whole street (the Gaussian
+    # approximation forgets the constraint's shape, see the module docstring)
+    zl = L.sum()
+    VL = float(L @ (s - float(L @ s / zl)) ** 2 / zl)
+    V1 = min(max(V1, min(VL, meas.shrink_floor * P0)), meas.shrink_floor * P0)
+    R = P0 * V1 / (P0 - V1)
+    y = (m1 - s0) * (P0 + R) / P0
+    H = np.zeros((1, n))
+    H[0, p] = e
+    return Linearization(np.array([y]), H, np.array([[R]]), "shadow", gated=False)

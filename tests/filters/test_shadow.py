@@ -1,0 +1,185 @@
+"""Shadow matching (filters.models.shadow): the likelihood of a tracked / not-tracked pattern
+across a street, the moment-matched pseudo-measurement, its Jacobian, and its guards."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from filters import so3
+from filters.errorstate import StateLayout, inject
+from filters.ins import NavState
+from filters.models import ModelContext
+from filters.models.shadow import StreetShadow, cross_track_offset, likelihood, shadow_match
+
+LAYOUT = StateLayout.with_clock()
+HALF = 10.0
+WALL_D = -53.0  # wall tops 53 m above the origin
+
+
+def _state(p_n) -> NavState:
+    return NavState(p_n=np.asarray(p_n, float), v_n=np.zeros(3), q_nb=so3.euler_to_quat(0.0, 0.0, 0.3),
+                    b_g=np.zeros(3), b_a=np.zeros(3), clock_bias_m=0.0, clock_drift_mps=0.0)
+
+
+def _ctx(P) -> ModelContext:
+    return ModelContext(w_ib_b=np.zeros(3), w_ie_n=np.zeros(3), P=P)
+
+
+def _P(sig_e: float, sig_other: float = 1.0) -> np.ndarray:
+    P = 1e-4 * np.eye(LAYOUT.dim)
+    P[0:3, 0:3] = np.diag([sig_other**2, sig_e**2, 0.25])
+    return P
+
+
+def _meas(el_deg, az_deg, visible, axis_deg=0.0, **kw) -> StreetShadow:
+    return StreetShadow(t=0.0, axis_azimuth=math.radians(axis_deg), center_ne=(0.0, 0.0), half_width_m=HALF,
+                        wall_top_d_m=WALL_D, elevation=np.radians(el_deg), azimuth=np.radians(az_deg),
+                        visible=np.array(visible, dtype=bool), **kw)
+
+
+def _threshold(el_deg, az_deg, A, axis_deg=0.0):
+    """Cross-track offset where a satellite crosses the wall top (+ right wall, − left)."""
+    rel = math.radians(az_deg - axis_deg)
+    k = abs(math.sin(rel)) / math.tan(math.radians(el_deg))
+    return math.copysign(HALF - A * k, math.sin(rel))
+
+
+def test_tracked_and_hidden_satellites_bound_the_offset_on_their_side():
+    A = 38.0  # antenna 15 m above the ground
+    s = np.linspace(-12.0, 12.0, 481)
+    b = _threshold(80.0, 90.0, A)  # east (right) wall
+    assert 0.0 < b < HALF
+    L_vis = likelihood(_meas([80.0], [90.0], [True]), s, A, 0.0)
+    L_hid = likelihood(_meas([80.0], [90.0], [False]), s, A, 0.0)
+    below, above = (s < b - 2.0) & (s > -HALF + 2.0), (s > b + 2.0) & (s < HALF - 2.0)
+    # tracked: the antenna is far enough from the east wall, i.e. west of b
+    assert L_vis[below].min() > 0.9 * L_vis.max() and L_vis[above].max() < 0.1 * L_vis.max()
+    assert L_hid[above].min() > 0.9 * L_hid.max() and L_hid[below].max() < 0.1 * L_hid.max()
+    # a satellite to the west bounds from the other side
+    bw = _threshold(80.0, 270.0, A)
+    L_w = likelihood(_meas([80.0], [270.0], [True]), s, A, 0.0)
+    assert bw < 0.0 and L_w[(s > bw + 2.0) & (s < HALF - 2)].min() > 0.9 * L_w.max()
+    assert L_w[(s < bw - 2.0) & (s > -HALF)].max() < 0.1 * L_w.max()
+
+
+def test_axis_satellites_and_antenna_above_walls_carry_no_information():
+    s = np.linspace(-9.0, 9.0, 181)
+    L = likelihood(_meas([30.0, 50.0], [0.0, 180.0], [True, False]), s, 38.0, 0.0)
+    assert np.ptp(L[np.abs(s) < 7.0]) < 1e-6  # only the street's own bound shapes it
+    assert np.all(likelihood(_meas([70.0], [90.0], [False]), s, -2.0, 0.0) == 1.0)
+
+
+def test_street_axis_rotation_is_consistent():
+    # the same geometry rotated by 40 deg: the same likelihood over the cross-track offset
+    s = np.linspace(-12.0, 12.0, 241)
+    L0 = likelihood(_meas([65.0, 72.0], [100.0, 250.0], [False, True]), s, 38.0, 0.5)
+    L1 = likelihood(_meas([65.0, 72.0], [140.0, 290.0], [False, True], axis_deg=40.0), s, 38.0, 0.5)
+    np.testing.assert_allclose(L0, L1, rtol=1e-9, atol=1e-12)
+
+
+def test_cross_track_jacobian_matches_finite_differences():
+    meas = _meas([70.0, 72.0], [90.0, 250.0], [False, True], axis_deg=25.0)
+    st = _state([30.0, 2.0, -15.0])
+    lin = shadow_match(st, meas, LAYOUT, _ctx(_P(4.0, 4.0)))
+    assert lin.y.shape == (1,) and not lin.gated
+    eps = 1e-6
+    fd = np.zeros(LAYOUT.dim)
+    for i in range(LAYOUT.dim):
+        d = np.zeros(LAYOUT.dim)
+        d[i] = eps
+        fd[i] = (cross_track_offset(inject(st, d, LAYOUT).p_n, meas)
+                 - cross_track_offset(inject(st, -d, LAYOUT).p_n, meas)) / (2 * eps)
+    np.testing.assert_allclose(lin.H[0], fd, atol=1e-8)
+
+
+def test_update_reproduces_the_posterior_moments_with_the_variance_floor():
+    # a wide prior against a two-sided bound: the Kalman update of the pseudo-measurement gives
+    # the posterior mean computed independently on a fine grid, and the larger of the posterior
+    # variance and the constraint's own (the floor against repeated epochs)
+    A = 38.0
+    meas = _meas([80.0, 82.0], [90.0, 270.0], [True, True], shrink_floor=0.999, apply_above=0.05)
+    s0, P0 = 1.5, 9.0
+    st = _state([0.0, s0, -15.0])
+    P = _P(3.0)
+    lin = shadow_match(st, meas, LAYOUT, _ctx(P))
+    H, R, y = lin.H[0], float(lin.R[0, 0]), float(lin.y[0])
+    S = H @ P @ H + R
+    m1 = s0 + P0 / S * y
+    V1 = P0 - P0**2 / S
+    g = np.linspace(-14.0, 14.0, 20001)
+    L = likelihood(meas, g, A, P[2, 2])
+    post = np.exp(-0.5 * (g - s0) ** 2 / P0) * L
+    post /= post.sum()
+    mean = float(post @ g)
+    var = float(post @ (g - mean) ** 2)
+    VL = float(L @ (g - L @ g / L.sum()) ** 2 / L.sum())
+    assert abs(m1 - mean) < 0.02
+    assert abs(V1 - max(var, VL)) < 0.02 * V1
+    # the constraint alone: both satellites tracked → between the two thresholds
+    lo, hi = _threshold(82.0, 270.0, A), _threshold(80.0, 90.0, A)
+    assert lo < m1 < hi and V1 < P0
+    # a tight prior 2σ beyond the (soft) bound moves towards it, its variance shrinks by at most
+    # 1 − shrink_floor
+    lin = shadow_match(_state([0.0, hi + 1.0, -15.0]), meas, LAYOUT, _ctx(_P(0.5)))
+    R = float(lin.R[0, 0])
+    K = 0.25 / (0.25 + R)
+    assert hi - 1.0 < hi + 1.0 + K * float(lin.y[0]) < hi + 0.7
+    assert pytest.approx(0.999 * 0.25, rel=1e-6) == 0.25 * (1.0 - K)
+
+
+def test_repeated_epochs_do_not_collapse_the_variance():
+    # the same pattern applied 200 times: the variance settles at what the constraint alone
+    # allows instead of shrinking without new information
+    meas = _meas([80.0, 82.0], [90.0, 270.0], [True, True])
+    s_mean, P0 = 4.0, 16.0
+    applied = 0
+    for _ in range(200):
+        st = _state([0.0, s_mean, -15.0])
+        P = _P(math.sqrt(P0))
+        lin = shadow_match(st, meas, LAYOUT, _ctx(P))
+        if lin.y.size:
+            applied += 1
+            R, y = float(lin.R[0, 0]), float(lin.y[0])
+            K = P0 / (P0 + R)
+            s_mean, P0 = s_mean + K * y, (1.0 - K) * P0
+        P0 += 0.01  # a little process noise between epochs
+    g = np.linspace(-14.0, 14.0, 4001)
+    L = likelihood(meas, g, 38.0, 0.25)
+    VL = float(L @ (g - L @ g / L.sum()) ** 2 / L.sum())
+    assert applied < 20  # only while the prior disagrees with the pattern
+    assert P0 > 0.6 * VL
+
+
+def test_no_update_when_the_prior_already_agrees():
+    meas = _meas([80.0, 82.0], [90.0, 270.0], [True, True])
+    lin = shadow_match(_state([0.0, 0.0, -15.0]), meas, LAYOUT, _ctx(_P(0.3)))
+    assert lin.y.shape == (0,) and lin.H.shape == (0, LAYOUT.dim)
+    # nor when it disagrees by less than apply_above of its mass; more, and it is applied
+    st = _state([0.0, 3.0, -15.0])  # 0.3 m inside the east bound: a third of its mass ruled out
+    half = _meas([80.0, 82.0], [90.0, 270.0], [True, True], apply_above=0.5)
+    assert shadow_match(st, half, LAYOUT, _ctx(_P(0.5))).y.shape == (0,)
+    assert shadow_match(st, _meas([80.0, 82.0], [90.0, 270.0], [True, True], apply_above=0.05), LAYOUT,
+                        _ctx(_P(0.5))).y.shape == (1,)
+
+
+def test_guards_name_the_field():
+    with pytest.raises(ValueError, match="ModelContext.P"):
+        shadow_match(_state([0.0, 0.0, -15.0]), _meas([70.0], [90.0], [True]), LAYOUT, _ctx(None))
+    with pytest.raises(ValueError, match="half_width_m"):
+        StreetShadow(0.0, 0.0, (0.0, 0.0), -1.0, WALL_D, np.radians([70.0]), np.radians([90.0]), np.array([True]))
+    with pytest.raises(ValueError, match="elevation"):
+        _meas([95.0], [90.0], [True])
+    with pytest.raises(ValueError, match="visible"):
+        StreetShadow(0.0, 0.0, (0.0, 0.0), HALF, WALL_D, np.radians([70.0]), np.radians([90.0]), np.array([1]))
+    with pytest.raises(ValueError, match="azimuth"):
+        _meas([70.0, 60.0], [90.0], [True, False])
+    with pytest.raises(ValueError, match="shrink_floor"):
+        _meas([70.0], [90.0], [True], shrink_floor=1.0)
+    with pytest.raises(ValueError, match="outlier_prob"):
+        _meas([70.0], [90.0], [True], outlier_prob=0.6)
+    with pytest.raises(ValueError, match="center_ne"):
+        StreetShadow(0.0, 0.0, (0.0, np.nan), HALF, WALL_D, np.radians([70.0]), np.radians([90.0]),
+                     np.array([True]))
