@@ -359,6 +359,7 @@ class _Validator:
             self.vehicle(v)
         self.labels()
         self.pairs()
+        self.yaml("map.yaml", "city_map", required=False)  # the optional city model
         return self.errors
 
 

@@ -118,3 +118,15 @@ def test_bad_sky_row_names_file_line_and_field(canyon, tmp_path):
     p.write_text("\n".join(lines) + "\n")
     with pytest.raises(ValueError, match=r"son/gnss0/sky\.csv:4: field 'tracked'"):
         Flight.open(bad).table("son", "gnss0/sky")
+
+
+def test_validate_checks_the_city_model(canyon, tmp_path):
+    from coopnav.io.validate import validate_flight
+
+    assert validate_flight(canyon) == []
+    bad = tmp_path / "badmap"
+    shutil.copytree(canyon, bad)
+    text = (bad / "map.yaml").read_text()
+    (bad / "map.yaml").write_text(text.replace("sigma_wall_m: 0.5", "sigma_wall_m: -0.5"))
+    errs = validate_flight(bad)
+    assert len(errs) == 1 and errs[0].file == "map.yaml" and errs[0].field.endswith("sigma_wall_m")
