@@ -291,6 +291,9 @@ def run_son(flight_dir, config=None, method: str = "isam2", graph: GraphConfig =
         "mag_available": d.n_mag,
         "fix_used": c("gnss_pos", "used"),
         "fix_measurements": sum(isinstance(m, GnssPosition | GnssVelocity) for m in meas),
+        "shadow": "off",  # the graph has no shadow-matching factor (docs/graph.md)
+        "shadow_epochs": 0,
+        "shadow_used": 0,
         "los_frames": d.los.frames if config.use_los else {},
         "counts": counts,
         "late_replayed": 0,

@@ -1133,6 +1133,7 @@ def build_shadow(flight, vehicle: str, cfg: ShadowConfig, prb: PrBuild) -> Shado
         raise ValueError(f"map.yaml: field 'streets': shadow matching supports one street, got {len(streets)}")
     st = streets[0]
     sky = flight.table(vehicle, "gnss0/sky")
+    lever = tuple(float(x) for x in flight.sensor_yaml(vehicle, "gnss0")["antenna_lever_arm_b"])
     t_ns = np.asarray(sky["t_ns"], dtype=np.int64)
     sv = np.asarray(sky["sv_id"]).astype(str)
     el = np.asarray(sky["elevation"], dtype=float)
@@ -1143,12 +1144,12 @@ def build_shadow(flight, vehicle: str, cfg: ShadowConfig, prb: PrBuild) -> Shado
                   wall_top_d_m=float(st["ground_d_m"]) - float(st["wall_height_m"]),
                   sigma_wall_m=float(st["sigma_wall_m"]), sigma_height_m=float(st["sigma_height_m"]),
                   sigma_edge_deg=cfg.sigma_edge_deg, outlier_prob=cfg.outlier_prob, apply_above=cfg.apply_above,
-                  shrink_floor=cfg.shrink_floor)
+                  shrink_floor=cfg.shrink_floor, lever_arm_b=lever)
     out = []
     bounds = np.flatnonzero(np.r_[True, t_ns[1:] != t_ns[:-1], True])
     for a, b in zip(bounds[:-1], bounds[1:]):
         used = set(prb.used_sv.get(int(t_ns[a]), ()))
-        rows = [i for i in range(a, b) if el[i] > 0.0 and (sv[i] in used or not trk[i])]
+        rows = [i for i in range(a, b) if 0.0 < el[i] < 0.5 * math.pi - 1e-9 and (sv[i] in used or not trk[i])]
         if not rows:
             continue
         out.append(StreetShadow(t=float(t_ns[a] * 1e-9), elevation=el[rows], azimuth=az[rows],
@@ -1826,7 +1827,7 @@ class SonInputs:
     init: dict
     load: Stopwatch
     build: Stopwatch
-    shadow: ShadowBuild = ShadowBuild([], "off")
+    shadow: ShadowBuild = field(default_factory=lambda: ShadowBuild([], "off"))
 
 
 def son_inputs(flight_dir, config: SonConfig, *, tracks=None) -> SonInputs:
@@ -2347,7 +2348,7 @@ def estimate(flight_dir, method: str = "ekf", **opts) -> dict:
     **opts
         CLI options: ``config`` (a name of :func:`parse_config`), ``max_pseudoranges`` (K, default
         all), ``no_los``, ``los``, ``seed``, ``pixel_sigma``, ``no_baro``, ``no_mag``, ``use_fix``,
-        ``init``, ``engine``, ``gate_prob``, ``output_rate``, ``converge_s``, ``out``.
+        ``no_shadow``, ``init``, ``engine``, ``gate_prob``, ``output_rate``, ``converge_s``, ``out``.
 
     Returns
     -------

@@ -286,6 +286,17 @@ def _receiver(ctx: SimContext, v: VehicleSpec, t: np.ndarray) -> tuple[G.Receive
 _CANYON_KEYS = {"width_m", "wall_height_m", "axis_azimuth_deg", "map_sigma_wall_m", "map_sigma_height_m"}
 
 
+def _city_map_params(sc: Scenario) -> tuple[float, float, float, float, float] | None:
+    """The canyon section's street and map accuracy (checked), None without a canyon."""
+    c = sc.canyon
+    if not c.raw():
+        return None
+    c.check_keys(_CANYON_KEYS)
+    return (c.float("width_m"), c.float("wall_height_m"), c.float("axis_azimuth_deg", 0.0),
+            c.float("map_sigma_wall_m", 0.5, min=1e-3, max=100.0),
+            c.float("map_sigma_height_m", 1.0, min=1e-3, max=100.0))
+
+
 def _city_map(w: FlightWriter, sc: Scenario, rng: np.random.Generator) -> None:
     """``map.yaml``: the canyon as a city model would give it, i.e. with the model's errors.
 
@@ -293,13 +304,10 @@ def _city_map(w: FlightWriter, sc: Scenario, rng: np.random.Generator) -> None:
     map_sigma_height_m²)`` (defaults 0.5 m and 1.0 m, a 2.5-D city model's accuracy); the
     file states those σ. A scenario without a canyon writes no map.
     """
-    c = sc.canyon
-    if not c.raw():
+    params = _city_map_params(sc)
+    if params is None:
         return
-    c.check_keys(_CANYON_KEYS)
-    width, height, axis = c.float("width_m"), c.float("wall_height_m"), c.float("axis_azimuth_deg", 0.0)
-    s_wall = c.float("map_sigma_wall_m", 0.5, min=1e-3, max=100.0)
-    s_height = c.float("map_sigma_height_m", 1.0, min=1e-3, max=100.0)
+    width, height, axis, s_wall, s_height = params
     d_left, d_right = s_wall * rng.standard_normal(2)  # outward displacement of each wall
     dh = s_height * rng.standard_normal()
     a = np.radians(axis)
@@ -762,6 +770,7 @@ def simulate_flight(
         if "gnss0" in v.sensors:
             receiver_config(sc, v)
     sc.gnss.check_keys({"rate_hz", "almanac"})
+    _city_map_params(sc)
     if images:
         from .render import SceneConfig
 

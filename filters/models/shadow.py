@@ -36,30 +36,44 @@ error once per epoch. Hence two rules:
 - an epoch is applied only when the pattern rules out more than ``apply_above`` of the prior
   (``1 − ∫ prior·L / max L``): once the estimate agrees with the pattern nothing more is
   taken from it, until the other measurements or the drift move the estimate out again;
+- an epoch whose posterior is not tighter than ``shrink_floor · P_ss`` is not applied either:
+  one satellite contradicting a tight prior leaves the posterior where the prior is (its
+  outlier probability ``ε`` outweighs the prior's tail), and forcing a shrink there at every
+  epoch would walk the estimate away after a persistent reflection;
 - the posterior variance is floored at the variance of the likelihood alone over the street
   (what the constraint itself says: ``width²/12`` for a sharp interval) or, when the prior is
-  already tighter than that, at ``shrink_floor · P_ss``; it is also capped at
-  ``shrink_floor · P_ss`` so that the pseudo-measurement's noise is finite.
+  already tighter than that, at ``shrink_floor · P_ss``.
+
+The grid covers the street and the prior (±6σ, spacing ≤ σ/4), so that a filter that has left
+the street is brought back to it, and the share ruled out is against the prior's analytic
+normaliser (its mass beyond the walls counts as ruled out). The satellites' height terms
+(``σ_H``, ``P_hh``) are shared by all of them but counted per satellite: a mild over-sharpening
+of the edges, smaller than the wall's (``k ≤ 0.4`` for the high satellites that matter).
 
 ``ctx.P`` (the filter's error covariance at the measurement time) is required: the pseudo-
 measurement depends on the prior by construction, and it is exempt from the χ² gate
-(``Linearization.gated = False``): the outlier probability ``ε`` is its robustness.
+(``Linearization.gated = False``): the outlier probability ``ε`` and the rules above are its
+robustness. A tight prior far beyond a wall (a conflict the Gaussian cannot resolve) is not
+updated: the filter's own LOS recovery handles a son that has drifted that far.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.special import ndtr
 
 from filters.models import Linearization, ModelContext
+from filters.so3 import skew
 
 __all__ = ["StreetShadow", "shadow_match", "cross_track_offset", "likelihood", "SHADOW_GRID"]
 
-#: grid points of the posterior over the cross-track offset
+#: grid points of the posterior over the street (more when the prior is narrow or outside it)
 SHADOW_GRID = 401
+#: at most this many grid points
+SHADOW_GRID_MAX = 4001
 
 
 def _vec(name: str, value, n: int | None = None, dtype=float) -> np.ndarray:
@@ -101,8 +115,13 @@ class StreetShadow:
         ``ε``: probability that a satellite is tracked or lost against the geometry, in [0, 0.5).
     shrink_floor : float
         Smallest posterior-to-prior variance ratio one epoch may impose when the prior is
-        already tighter than the constraint alone, in (0, 1): also the largest, so that an
-        applied epoch always has a finite noise.
+        already tighter than the constraint alone, in (0, 1); an epoch whose posterior is not
+        at least that much tighter than the prior is not applied.
+    apply_above : float
+        Apply the epoch only when the pattern rules out more than this share of the prior, in
+        [0, 1).
+    lever_arm_b : (3,) m
+        GNSS antenna in body axes, from the body origin (the walls hide the antenna's sky).
     """
 
     t: float
@@ -119,6 +138,7 @@ class StreetShadow:
     outlier_prob: float = 0.02
     shrink_floor: float = 0.9
     apply_above: float = 0.3
+    lever_arm_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         for name in ("t", "axis_azimuth", "half_width_m", "wall_top_d_m", "sigma_wall_m", "sigma_height_m",
@@ -140,7 +160,10 @@ class StreetShadow:
             raise ValueError(f"StreetShadow.outlier_prob: must be in [0, 0.5), got {self.outlier_prob}")
         if not 0.0 < self.shrink_floor < 1.0:
             raise ValueError(f"StreetShadow.shrink_floor: must be in (0, 1), got {self.shrink_floor}")
+        if not 0.0 <= self.apply_above < 1.0:
+            raise ValueError(f"StreetShadow.apply_above: must be in [0, 1), got {self.apply_above}")
         object.__setattr__(self, "center_ne", _vec("center_ne", self.center_ne, 2))
+        object.__setattr__(self, "lever_arm_b", _vec("lever_arm_b", self.lever_arm_b, 3))
         el = _vec("elevation", self.elevation)
         S = el.shape[0]
         object.__setattr__(self, "elevation", el)
@@ -161,7 +184,7 @@ class StreetShadow:
 
 
 def cross_track_offset(p_n: np.ndarray, meas: StreetShadow) -> float:
-    """Signed cross-track offset of ``p_n`` (NED, m) from the street's centreline, m."""
+    """Signed cross-track offset of the point ``p_n`` (NED, m) from the street's centreline, m."""
     e = meas.cross_axis_n
     return float(e[0] * (p_n[0] - meas.center_ne[0]) + e[1] * (p_n[1] - meas.center_ne[1]))
 
@@ -238,8 +261,9 @@ def shadow_match(state, meas: StreetShadow, layout, ctx: ModelContext) -> Linear
     Returns
     -------
     Linearization
-        ``y`` (1,) m, ``H`` (1, n) = the cross-track direction on ``δp``, ``R`` (1, 1) m²;
-        empty (0 rows) when the epoch brings nothing; ``gated=False``.
+        ``y`` (1,) m; ``H`` (1, n): the cross-track direction on ``δp`` and the antenna lever
+        arm's ``−eᵀ [C_nb r ×]`` on ``δθ``; ``R`` (1, 1) m²; empty (0 rows) when the epoch
+        brings nothing; ``gated=False``.
     """
     n = layout.dim
     empty = Linearization(np.zeros(0), np.zeros((0, n)), np.zeros((0, 0)), "shadow", gated=False)
@@ -247,34 +271,49 @@ def shadow_match(state, meas: StreetShadow, layout, ctx: ModelContext) -> Linear
         raise ValueError("shadow_match: needs the filter's covariance in ModelContext.P")
     p = layout.p
     e = meas.cross_axis_n
-    P_pp = np.asarray(ctx.P)[p, p]
-    s0 = cross_track_offset(state.p_n, meas)
-    P0 = float(e @ P_pp @ e)
-    var_h = float(P_pp[2, 2])
-    A = -meas.wall_top_d_m + float(state.p_n[2])  # wall top above the antenna (down axis)
+    r_n = state.C_nb @ meas.lever_arm_b
+    p_ant = state.p_n + r_n
+    H = np.zeros((1, n))
+    H[0, p] = e
+    H[0, layout.att] = -e @ skew(r_n)  # δp_ant = δp − [C r ×] δθ
+    P0 = float(H[0] @ np.asarray(ctx.P) @ H[0])
+    s0 = cross_track_offset(p_ant, meas)
+    var_h = float(np.asarray(ctx.P)[p.start + 2, p.start + 2])
+    A = -meas.wall_top_d_m + float(p_ant[2])  # wall top above the antenna (down axis)
     if A <= 0.0 or not P0 > 0.0:
         return empty
-    w = meas.half_width_m
-    s = np.linspace(-w - 4.0 * meas.sigma_wall_m, w + 4.0 * meas.sigma_wall_m, SHADOW_GRID)
+    sd0 = math.sqrt(P0)
+    street = meas.half_width_m + 4.0 * meas.sigma_wall_m
+    # the street, and the prior wherever it is (a filter that left the street comes back to it)
+    lo, hi = min(-street, s0 - 6.0 * sd0), max(street, s0 + 6.0 * sd0)
+    ds = min(2.0 * street / (SHADOW_GRID - 1), 0.25 * sd0)
+    G = int(min(max(SHADOW_GRID, math.ceil((hi - lo) / ds) + 1), SHADOW_GRID_MAX))
+    s, ds = np.linspace(lo, hi, G, retstep=True)
     L = likelihood(meas, s, A, var_h)
-    prior = np.exp(-0.5 * (s - s0) ** 2 / P0)
-    post = prior * L
-    zp, z = prior.sum(), post.sum()
     Lmax = float(L.max())
-    if not (z > 0.0 and zp > 0.0 and Lmax > 0.0) or not np.all(np.isfinite(post)):
+    if not Lmax > 0.0 or not np.all(np.isfinite(L)):
         return empty
-    # the share of the prior the pattern rules out: small once an earlier epoch applied it
-    if 1.0 - z / (zp * Lmax) < meas.apply_above:
+    # in logs: a tight prior far from the street would underflow
+    log_post = -0.5 * (s - s0) ** 2 / P0 + np.log(np.maximum(L / Lmax, 1e-300))
+    top = float(log_post.max())
+    post = np.exp(log_post - top)
+    z = float(post.sum())
+    # the share of the prior the pattern rules out (against the prior's own normaliser: its mass
+    # off the grid is ruled out too); small once an earlier epoch applied the pattern
+    log_kept = top + math.log(z * ds) - 0.5 * math.log(2.0 * math.pi * P0)
+    if 1.0 - math.exp(min(log_kept, 0.0)) < meas.apply_above:
         return empty
     m1 = float(post @ s / z)
     V1 = float(post @ (s - m1) ** 2 / z)
+    if meas.shrink_floor * P0 <= V1:
+        # not tighter than the prior: an isolated contradiction (one satellite against a tight
+        # prior, whose ε keeps the posterior where the prior is) is not information to apply
+        return empty
     # never tighter than what the constraint alone says over the whole street (the Gaussian
     # approximation forgets the constraint's shape, see the module docstring)
-    zl = L.sum()
+    zl = float(L.sum())
     VL = float(L @ (s - float(L @ s / zl)) ** 2 / zl)
-    V1 = min(max(V1, min(VL, meas.shrink_floor * P0)), meas.shrink_floor * P0)
+    V1 = max(V1, min(VL, meas.shrink_floor * P0))
     R = P0 * V1 / (P0 - V1)
     y = (m1 - s0) * (P0 + R) / P0
-    H = np.zeros((1, n))
-    H[0, p] = e
     return Linearization(np.array([y]), H, np.array([[R]]), "shadow", gated=False)

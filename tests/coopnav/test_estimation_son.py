@@ -90,6 +90,7 @@ def test_config_names_parse():
     leg = c.replace_flat(**LEGACY)
     assert (leg.los.bias_state, leg.baro.bias_state, leg.pr.bias_states, leg.pr.doppler, leg.mag_bias_state) == (
         False, False, False, False, False)
+    assert not leg.shadow.enabled and c.shadow.enabled
     assert leg.los.seed == 5 and leg.pr.max_pr == 2 and leg.init.mode == "father"  # the rest kept
     with pytest.raises(ValueError, match="pr_no_such_field: no such PrConfig field"):
         c.replace_flat(pr_no_such_field=1)

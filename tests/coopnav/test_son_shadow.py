@@ -88,6 +88,14 @@ def test_son_filter_uses_it_and_runs_without_it(canyon, tmp_path):
     (bare / "map.yaml").unlink()
     r = run_son(bare, SonConfig.from_name("ins+los+pr2", los_source="truth"))
     assert r.summary["shadow"] == "no map" and r.summary["shadow_used"] == 0
+    # nor without the sky view
+    nosky = tmp_path / "nosky"
+    shutil.copytree(canyon, nosky)
+    (nosky / "son" / "gnss0" / "sky.csv").unlink()
+    r = run_son(nosky, SonConfig.from_name("ins+los+pr2", los_source="truth"))
+    assert r.summary["shadow"] == "no sky" and r.summary["shadow_used"] == 0
+    # the same flight, the same numbers: without the files it is the filter without shadow matching
+    assert r.summary["pos_rmse_m"] == pytest.approx(off.summary["pos_rmse_m"], rel=1e-12)
 
 
 def test_bad_city_map_names_the_file_and_field(canyon, tmp_path):

@@ -381,3 +381,38 @@ def test_father_los_constrains_son_position_across_the_line_of_sight():
     assert np.all(perp < 1.0)  # from 3 m (0.3 m father, 0.1 m LOS at 100 m, IMU drift)
     assert along > 2.5  # the LOS says nothing about the range
     assert f.counts["los_father"]["used"] == len(meas)
+
+
+def test_ungated_and_empty_linearisations():
+    """A model may exempt its update from the χ² gate (``gated=False``: a pseudo-measurement made
+    from the prior, filters.models.shadow) or have nothing to apply (0 rows: not counted)."""
+    from dataclasses import dataclass
+
+    from filters.models import Linearization, default_models
+
+    @dataclass(frozen=True)
+    class Offset:  # a position "measurement" whose model decides the gating
+        t: float
+        dy: float
+        gated: bool
+
+    def model(state, meas, layout, ctx):
+        assert ctx.P is not None and ctx.P.shape == (layout.dim, layout.dim) and not ctx.P.flags.writeable
+        if meas.dy == 0.0:
+            return Linearization(np.zeros(0), np.zeros((0, layout.dim)), np.zeros((0, 0)), "offset")
+        H = np.zeros((1, layout.dim))
+        H[0, 0] = 1.0
+        return Linearization(np.array([meas.dy]), H, np.array([[1.0]]), "offset", gated=meas.gated)
+
+    man = Maneuver()
+    _, _, imu, est0 = _flight(man, 5.0, 7, perturb=False)
+    f = ErrorStateEKF(est0, P0, 0.0, ENV, NOISE, models={**default_models(), Offset: model})
+    f.add_imu_block(*imu)
+    assert not f.update(Offset(1.0, 200.0, True)).accepted  # 200σ: gated out
+    p_before = f.estimate_at(1.5)[0].p_n[0]
+    r = f.update(Offset(1.5, 200.0, False))
+    assert r.accepted and r.nis > 1e3  # logged with its NIS, applied anyway
+    assert f.estimate_at(1.5)[0].p_n[0] > p_before + 50.0
+    r0 = f.update(Offset(2.0, 0.0, True))
+    assert not r0.accepted and r0.dof == 0
+    assert f.counts["offset"] == {"used": 1, "rejected": 1}  # the empty one is not counted

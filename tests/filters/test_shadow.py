@@ -81,18 +81,26 @@ def test_street_axis_rotation_is_consistent():
 
 
 def test_cross_track_jacobian_matches_finite_differences():
-    meas = _meas([70.0, 72.0], [90.0, 250.0], [False, True], axis_deg=25.0)
+    # the antenna's offset: position and, through the lever arm, attitude
+    lever = np.array([0.4, -0.3, -0.2])
+    meas = _meas([70.0, 72.0], [90.0, 250.0], [False, True], axis_deg=25.0, lever_arm_b=lever)
     st = _state([30.0, 2.0, -15.0])
-    lin = shadow_match(st, meas, LAYOUT, _ctx(_P(4.0, 4.0)))
+    P = _P(4.0, 4.0)
+    P[6:9, 6:9] = 0.01 * np.eye(3)
+    lin = shadow_match(st, meas, LAYOUT, _ctx(P))
     assert lin.y.shape == (1,) and not lin.gated
     eps = 1e-6
+
+    def s_ant(x):
+        return cross_track_offset(x.p_n + x.C_nb @ lever, meas)
+
     fd = np.zeros(LAYOUT.dim)
     for i in range(LAYOUT.dim):
         d = np.zeros(LAYOUT.dim)
         d[i] = eps
-        fd[i] = (cross_track_offset(inject(st, d, LAYOUT).p_n, meas)
-                 - cross_track_offset(inject(st, -d, LAYOUT).p_n, meas)) / (2 * eps)
+        fd[i] = (s_ant(inject(st, d, LAYOUT)) - s_ant(inject(st, -d, LAYOUT))) / (2 * eps)
     np.testing.assert_allclose(lin.H[0], fd, atol=1e-8)
+    assert np.any(lin.H[0, LAYOUT.att] != 0.0)
 
 
 def test_update_reproduces_the_posterior_moments_with_the_variance_floor():
@@ -130,27 +138,71 @@ def test_update_reproduces_the_posterior_moments_with_the_variance_floor():
     assert pytest.approx(0.999 * 0.25, rel=1e-6) == 0.25 * (1.0 - K)
 
 
+def _kalman(s_mean, P0, lin):
+    R, y = float(lin.R[0, 0]), float(lin.y[0])
+    K = P0 / (P0 + R)
+    return s_mean + K * y, (1.0 - K) * P0
+
+
+def _run_epochs(meas, rule, pull, g, L, n=300):
+    s_mean, P0, applied = 0.0, 16.0, 0
+    for _ in range(n):
+        if rule == "model":
+            lin = shadow_match(_state([0.0, s_mean, -15.0]), meas, LAYOUT, _ctx(_P(math.sqrt(P0))))
+            if lin.y.size:
+                applied += 1
+                s_mean, P0 = _kalman(s_mean, P0, lin)
+        else:  # the exact posterior, its Gaussian approximation applied at every epoch
+            post = np.exp(-0.5 * (g - s_mean) ** 2 / P0) * L
+            post /= post.sum()
+            s_mean = float(post @ g)
+            P0 = float(post @ (g - s_mean) ** 2)
+        P0 += 0.01  # process noise between epochs
+        s_mean += pull  # another sensor pulling the estimate east
+    return s_mean, P0, applied
+
+
 def test_repeated_epochs_do_not_collapse_the_variance():
-    # the same pattern applied 200 times: the variance settles at what the constraint alone
-    # allows instead of shrinking without new information
+    # the same pattern 300 times: the variance stays at what the constraint allows, whereas the
+    # exact posterior applied at every epoch (the Gaussian forgetting that it was) collapses
     meas = _meas([80.0, 82.0], [90.0, 270.0], [True, True])
-    s_mean, P0 = 4.0, 16.0
-    applied = 0
-    for _ in range(200):
-        st = _state([0.0, s_mean, -15.0])
-        P = _P(math.sqrt(P0))
-        lin = shadow_match(st, meas, LAYOUT, _ctx(P))
-        if lin.y.size:
-            applied += 1
-            R, y = float(lin.R[0, 0]), float(lin.y[0])
-            K = P0 / (P0 + R)
-            s_mean, P0 = s_mean + K * y, (1.0 - K) * P0
-        P0 += 0.01  # a little process noise between epochs
+    hi = _threshold(80.0, 90.0, 38.0)
     g = np.linspace(-14.0, 14.0, 4001)
     L = likelihood(meas, g, 38.0, 0.25)
     VL = float(L @ (g - L @ g / L.sum()) ** 2 / L.sum())
-    assert applied < 20  # only while the prior disagrees with the pattern
-    assert P0 > 0.6 * VL
+    _, P_m, applied = _run_epochs(meas, "model", 0.0, g, L)
+    _, P_n, _ = _run_epochs(meas, "naive", 0.0, g, L)
+    assert P_m > 0.9 * VL and applied <= 2
+    assert P_n < 0.2 * VL  # the scenario is one where repetition matters
+    # with another sensor pulling the estimate towards a bound every epoch (a tug of war the
+    # Gaussian cannot represent) the estimate is held at the bound and its variance shrinks,
+    # but far less than with the exact posterior applied every epoch
+    s_m, P_m, applied = _run_epochs(meas, "model", 0.1, g, L)
+    _, P_n, _ = _run_epochs(meas, "naive", 0.1, g, L)
+    assert s_m < hi + 3.0 * math.sqrt(P_m) and P_m > 3.0 * P_n and applied < 100
+
+
+def test_a_persistent_single_contradiction_does_not_walk_the_estimate():
+    # one high satellite the geometry says is clear but that the receiver never tracks (a
+    # persistent fade or reflection), against a tight prior: the estimate stays
+    meas = _meas([80.0], [90.0], [False])  # hidden: says "east of b", b ≈ 3.3 m
+    s_mean, P0 = 0.0, 0.25
+    for _ in range(100):
+        lin = shadow_match(_state([0.0, s_mean, -15.0]), meas, LAYOUT, _ctx(_P(math.sqrt(P0))))
+        if lin.y.size:
+            s_mean, P0 = _kalman(s_mean, P0, lin)
+        P0 += 0.001
+    assert abs(s_mean) < 0.5 and P0 > 0.2
+
+
+def test_a_prior_outside_the_street_is_brought_back():
+    meas = _meas([80.0, 82.0], [90.0, 270.0], [True, True])
+    for s0, sig in ((12.0, 0.3), (12.0, 1.0), (15.0, 1.0), (15.0, 3.0), (25.0, 1.0), (40.0, 3.0)):
+        lin = shadow_match(_state([0.0, s0, -15.0]), meas, LAYOUT, _ctx(_P(sig)))
+        s1, _ = _kalman(s0, sig**2, lin)
+        assert s1 < HALF + 2.0, (s0, sig)
+    # a tight prior far inside the building is a conflict the Gaussian cannot resolve: no update
+    assert shadow_match(_state([0.0, 25.0, -15.0]), meas, LAYOUT, _ctx(_P(0.3))).y.size == 0
 
 
 def test_no_update_when_the_prior_already_agrees():
