@@ -531,6 +531,8 @@ class ShadowConfig:
     shrink_floor : float
         Smallest posterior/prior variance ratio of one epoch when the prior is already tighter
         than the constraint alone.
+    min_gain : float
+        An epoch whose posterior is not tighter than ``min_gain`` × the prior is not applied.
     """
 
     enabled: bool = True
@@ -538,6 +540,7 @@ class ShadowConfig:
     outlier_prob: float = 0.02
     apply_above: float = 0.3
     shrink_floor: float = 0.9
+    min_gain: float = 0.9
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -549,6 +552,8 @@ class ShadowConfig:
             raise ValueError(f"shadow.apply_above: must be in [0, 1), got {self.apply_above!r}")
         if self.shrink_floor >= 1.0:
             raise ValueError(f"shadow.shrink_floor: must be in (0, 1), got {self.shrink_floor!r}")
+        if not self.shrink_floor <= self.min_gain < 1.0:
+            raise ValueError(f"shadow.min_gain: must be in [shrink_floor, 1), got {self.min_gain!r}")
 
 
 @dataclass(frozen=True)
@@ -1144,7 +1149,7 @@ def build_shadow(flight, vehicle: str, cfg: ShadowConfig, prb: PrBuild) -> Shado
                   wall_top_d_m=float(st["ground_d_m"]) - float(st["wall_height_m"]),
                   sigma_wall_m=float(st["sigma_wall_m"]), sigma_height_m=float(st["sigma_height_m"]),
                   sigma_edge_deg=cfg.sigma_edge_deg, outlier_prob=cfg.outlier_prob, apply_above=cfg.apply_above,
-                  shrink_floor=cfg.shrink_floor, lever_arm_b=lever)
+                  shrink_floor=cfg.shrink_floor, min_gain=cfg.min_gain, lever_arm_b=lever)
     out = []
     bounds = np.flatnonzero(np.r_[True, t_ns[1:] != t_ns[:-1], True])
     for a, b in zip(bounds[:-1], bounds[1:]):

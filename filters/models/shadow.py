@@ -36,7 +36,7 @@ error once per epoch. Hence two rules:
 - an epoch is applied only when the pattern rules out more than ``apply_above`` of the prior
   (``1 − ∫ prior·L / max L``): once the estimate agrees with the pattern nothing more is
   taken from it, until the other measurements or the drift move the estimate out again;
-- an epoch whose posterior is not tighter than ``shrink_floor · P_ss`` is not applied either:
+- an epoch whose posterior is not tighter than ``min_gain · P_ss`` is not applied either:
   one satellite contradicting a tight prior leaves the posterior where the prior is (its
   outlier probability ``ε`` outweighs the prior's tail), and forcing a shrink there at every
   epoch would walk the estimate away after a persistent reflection;
@@ -115,8 +115,10 @@ class StreetShadow:
         ``ε``: probability that a satellite is tracked or lost against the geometry, in [0, 0.5).
     shrink_floor : float
         Smallest posterior-to-prior variance ratio one epoch may impose when the prior is
-        already tighter than the constraint alone, in (0, 1); an epoch whose posterior is not
-        at least that much tighter than the prior is not applied.
+        already tighter than the constraint alone, in (0, 1).
+    min_gain : float
+        An epoch whose posterior variance is not below ``min_gain`` × the prior's is not
+        applied, in [``shrink_floor``, 1).
     apply_above : float
         Apply the epoch only when the pattern rules out more than this share of the prior, in
         [0, 1).
@@ -137,12 +139,13 @@ class StreetShadow:
     sigma_edge_deg: float = 0.5
     outlier_prob: float = 0.02
     shrink_floor: float = 0.9
+    min_gain: float = 0.9
     apply_above: float = 0.3
     lever_arm_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         for name in ("t", "axis_azimuth", "half_width_m", "wall_top_d_m", "sigma_wall_m", "sigma_height_m",
-                     "sigma_edge_deg", "outlier_prob", "shrink_floor", "apply_above"):
+                     "sigma_edge_deg", "outlier_prob", "shrink_floor", "min_gain", "apply_above"):
             v = getattr(self, name)
             try:
                 x = float(v)
@@ -160,6 +163,8 @@ class StreetShadow:
             raise ValueError(f"StreetShadow.outlier_prob: must be in [0, 0.5), got {self.outlier_prob}")
         if not 0.0 < self.shrink_floor < 1.0:
             raise ValueError(f"StreetShadow.shrink_floor: must be in (0, 1), got {self.shrink_floor}")
+        if not self.shrink_floor <= self.min_gain < 1.0:
+            raise ValueError(f"StreetShadow.min_gain: must be in [shrink_floor, 1), got {self.min_gain}")
         if not 0.0 <= self.apply_above < 1.0:
             raise ValueError(f"StreetShadow.apply_above: must be in [0, 1), got {self.apply_above}")
         object.__setattr__(self, "center_ne", _vec("center_ne", self.center_ne, 2))
@@ -284,15 +289,22 @@ def shadow_match(state, meas: StreetShadow, layout, ctx: ModelContext) -> Linear
         return empty
     sd0 = math.sqrt(P0)
     street = meas.half_width_m + 4.0 * meas.sigma_wall_m
-    # the street, and the prior wherever it is (a filter that left the street comes back to it)
-    lo, hi = min(-street, s0 - 6.0 * sd0), max(street, s0 + 6.0 * sd0)
-    ds = min(2.0 * street / (SHADOW_GRID - 1), 0.25 * sd0)
-    G = int(min(max(SHADOW_GRID, math.ceil((hi - lo) / ds) + 1), SHADOW_GRID_MAX))
-    s, ds = np.linspace(lo, hi, G, retstep=True)
-    L = likelihood(meas, s, A, var_h)
-    Lmax = float(L.max())
-    if not Lmax > 0.0 or not np.all(np.isfinite(L)):
+    # the likelihood on the street's grid (it is ~0 beyond: the walls), the posterior on a grid
+    # that also covers the prior wherever it is (a filter that left the street comes back to
+    # it) and resolves it (spacing ≤ σ/4); the likelihood is smooth on the street grid's scale
+    s_st = np.linspace(-street, street, SHADOW_GRID)
+    L_st = likelihood(meas, s_st, A, var_h)
+    Lmax = float(L_st.max())
+    if not Lmax > 0.0 or not np.all(np.isfinite(L_st)):
         return empty
+    lo, hi = min(-street, s0 - 6.0 * sd0), max(street, s0 + 6.0 * sd0)
+    ds = min(float(s_st[1] - s_st[0]), 0.25 * sd0)
+    G = int(min(max(SHADOW_GRID, math.ceil((hi - lo) / ds) + 1), SHADOW_GRID_MAX))
+    if G == SHADOW_GRID and lo == -street and hi == street:
+        s, ds, L = s_st, float(s_st[1] - s_st[0]), L_st
+    else:
+        s, ds = np.linspace(lo, hi, G, retstep=True)
+        L = np.interp(s, s_st, L_st, left=0.0, right=0.0)  # beyond the walls
     # in logs: a tight prior far from the street would underflow
     log_post = -0.5 * (s - s0) ** 2 / P0 + np.log(np.maximum(L / Lmax, 1e-300))
     top = float(log_post.max())
@@ -305,14 +317,14 @@ def shadow_match(state, meas: StreetShadow, layout, ctx: ModelContext) -> Linear
         return empty
     m1 = float(post @ s / z)
     V1 = float(post @ (s - m1) ** 2 / z)
-    if meas.shrink_floor * P0 <= V1:
+    if meas.min_gain * P0 <= V1:
         # not tighter than the prior: an isolated contradiction (one satellite against a tight
         # prior, whose ε keeps the posterior where the prior is) is not information to apply
         return empty
     # never tighter than what the constraint alone says over the whole street (the Gaussian
     # approximation forgets the constraint's shape, see the module docstring)
-    zl = float(L.sum())
-    VL = float(L @ (s - float(L @ s / zl)) ** 2 / zl)
+    zl = float(L_st.sum())
+    VL = float(L_st @ (s_st - float(L_st @ s_st / zl)) ** 2 / zl)
     V1 = max(V1, min(VL, meas.shrink_floor * P0))
     R = P0 * V1 / (P0 - V1)
     y = (m1 - s0) * (P0 + R) / P0

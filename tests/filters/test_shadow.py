@@ -108,7 +108,7 @@ def test_update_reproduces_the_posterior_moments_with_the_variance_floor():
     # the posterior mean computed independently on a fine grid, and the larger of the posterior
     # variance and the constraint's own (the floor against repeated epochs)
     A = 38.0
-    meas = _meas([80.0, 82.0], [90.0, 270.0], [True, True], shrink_floor=0.999, apply_above=0.05)
+    meas = _meas([80.0, 82.0], [90.0, 270.0], [True, True], shrink_floor=0.999, min_gain=0.999, apply_above=0.05)
     s0, P0 = 1.5, 9.0
     st = _state([0.0, s0, -15.0])
     P = _P(3.0)
@@ -230,6 +230,8 @@ def test_guards_name_the_field():
         _meas([70.0, 60.0], [90.0], [True, False])
     with pytest.raises(ValueError, match="shrink_floor"):
         _meas([70.0], [90.0], [True], shrink_floor=1.0)
+    with pytest.raises(ValueError, match="min_gain"):
+        _meas([70.0], [90.0], [True], shrink_floor=0.9, min_gain=0.8)
     with pytest.raises(ValueError, match="outlier_prob"):
         _meas([70.0], [90.0], [True], outlier_prob=0.6)
     with pytest.raises(ValueError, match="center_ne"):
