@@ -65,6 +65,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import ndtr
 
+from filters.measurements import _scalar
 from filters.models import Linearization, ModelContext
 from filters.so3 import skew
 
@@ -144,21 +145,10 @@ class StreetShadow:
     lever_arm_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
-        for name in ("t", "axis_azimuth", "half_width_m", "wall_top_d_m", "sigma_wall_m", "sigma_height_m",
-                     "sigma_edge_deg", "outlier_prob", "shrink_floor", "min_gain", "apply_above"):
-            v = getattr(self, name)
-            try:
-                x = float(v)
-            except (TypeError, ValueError):
-                raise ValueError(f"StreetShadow.{name}: not a number ({v!r})") from None
-            if not math.isfinite(x):
-                raise ValueError(f"StreetShadow.{name}: not finite ({x})")
-            object.__setattr__(self, name, x)
-        if not self.half_width_m > 0.0:
-            raise ValueError(f"StreetShadow.half_width_m: must be > 0, got {self.half_width_m}")
-        for name in ("sigma_wall_m", "sigma_height_m", "sigma_edge_deg"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"StreetShadow.{name}: must be > 0, got {getattr(self, name)}")
+        for name in ("t", "axis_azimuth", "wall_top_d_m", "outlier_prob", "shrink_floor", "min_gain", "apply_above"):
+            _scalar(self, name)
+        for name in ("half_width_m", "sigma_wall_m", "sigma_height_m", "sigma_edge_deg"):
+            _scalar(self, name, positive=True)
         if not 0.0 <= self.outlier_prob < 0.5:
             raise ValueError(f"StreetShadow.outlier_prob: must be in [0, 0.5), got {self.outlier_prob}")
         if not 0.0 < self.shrink_floor < 1.0:
