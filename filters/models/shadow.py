@@ -192,7 +192,8 @@ def _gauss_smooth(L: np.ndarray, ds: float, sigma: float) -> np.ndarray:
     x = np.arange(-r, r + 1) * ds
     ker = np.exp(-0.5 * (x / sigma) ** 2)
     ker /= ker.sum()
-    return np.convolve(np.pad(L, r, mode="edge"), ker, mode="valid")
+    padded = np.concatenate([np.full(r, L[0]), L, np.full(r, L[-1])])
+    return np.convolve(padded, ker, mode="valid")
 
 
 def likelihood(meas: StreetShadow, s: np.ndarray, h_above_wall_m: float, var_h: float) -> np.ndarray:
@@ -230,14 +231,20 @@ def likelihood(meas: StreetShadow, s: np.ndarray, h_above_wall_m: float, var_h: 
     db_del = A * np.abs(sin_rel) / np.sin(el) ** 2
     sig_b = np.sqrt(k**2 * (meas.sigma_height_m**2 + var_h) + (db_del * math.radians(meas.sigma_edge_deg)) ** 2)
     eps = meas.outlier_prob
+    sig_b = np.maximum(sig_b, 1e-3)
+    # P(tracked | s) of every satellite at every grid point, (S, G): visible ⇔ side (b − s) > 0
+    side_i = np.where(sin_rel >= 0.0, 1.0, -1.0)
+    b = side_i * (w - A * k)
+    p = ndtr(side_i[:, None] * (b[:, None] - s[None, :]) / sig_b[:, None])
+    terms = eps + (1.0 - 2.0 * eps) * np.where(meas.visible[:, None], p, 1.0 - p)
+    informative = np.abs(sin_rel) > 1e-6  # along the axis the walls never block
     out = np.ones_like(s)
     for side in (1.0, -1.0):
         # the antenna is on the street's side of this wall: a sharp bound moved by the map error
         Ls = (w - side * s > 0.0).astype(float)
-        b_side = side * (w - A * k)
-        for i in np.flatnonzero((np.sign(sin_rel) == side) & (np.abs(sin_rel) > 1e-6)):
-            p = ndtr(side * (b_side[i] - s) / max(sig_b[i], 1e-3))
-            Ls *= eps + (1.0 - 2.0 * eps) * (p if meas.visible[i] else 1.0 - p)
+        rows = informative & (side_i == side)
+        if rows.any():
+            Ls *= np.prod(terms[rows], axis=0)
         out *= _gauss_smooth(Ls, ds, sw)
     return out
 
