@@ -533,6 +533,11 @@ class ShadowConfig:
         than the constraint alone.
     min_gain : float
         An epoch whose posterior is not tighter than ``min_gain`` × the prior is not applied.
+    nlos_sigma_m : float
+        Map-aided pseudorange weighting (:class:`filters.models.shadow.MappedPseudorange`),
+        0 = off (the default: the preset has no reflections): the variance of a pseudorange
+        grows by ``(1 − P_vis) · nlos_sigma_m²``, ``P_vis`` the probability that its satellite
+        clears the walls at the filter's position. 15 m measured (docs/son.md).
     """
 
     enabled: bool = True
@@ -541,6 +546,7 @@ class ShadowConfig:
     apply_above: float = 0.3
     shrink_floor: float = 0.9
     min_gain: float = 0.9
+    nlos_sigma_m: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -554,6 +560,7 @@ class ShadowConfig:
             raise ValueError(f"shadow.shrink_floor: must be in (0, 1), got {self.shrink_floor!r}")
         if not self.shrink_floor <= self.min_gain < 1.0:
             raise ValueError(f"shadow.min_gain: must be in [shrink_floor, 1), got {self.min_gain!r}")
+        _check_nonneg(self, ("nlos_sigma_m",))
 
 
 @dataclass(frozen=True)
@@ -1100,6 +1107,7 @@ class ShadowBuild:
 
     measurements: list
     status: str
+    street: dict | None = None
 
 
 def build_shadow(flight, vehicle: str, cfg: ShadowConfig, prb: PrBuild) -> ShadowBuild:
@@ -1159,7 +1167,31 @@ def build_shadow(flight, vehicle: str, cfg: ShadowConfig, prb: PrBuild) -> Shado
             continue
         out.append(StreetShadow(t=float(t_ns[a] * 1e-9), elevation=el[rows], azimuth=az[rows],
                                 visible=np.array([sv[i] in used for i in rows], dtype=bool), **common))
-    return ShadowBuild(out, "used")
+    return ShadowBuild(out, "used", common)
+
+
+def map_aided_pseudoranges(flight, vehicle: str, meas: list, sb: ShadowBuild, sigma_nlos_m: float) -> list:
+    """``meas`` with each :class:`filters.measurements.Pseudorange` wrapped in a
+    :class:`filters.models.shadow.MappedPseudorange` (its noise grows with the probability that
+    the street hides its satellite at the filter's position); the rest unchanged."""
+    from filters.measurements import Pseudorange
+    from filters.models.shadow import MappedPseudorange, StreetShadow
+
+    if sb.street is None or not sigma_nlos_m > 0.0:
+        return meas
+    raw = flight.table(vehicle, "gnss0/raw")
+    geo = {(int(t), str(v)): (float(e), float(a))
+           for t, v, e, a in zip(raw["t_ns"], raw["sv_id"], raw["elevation"], raw["azimuth"])}
+    out = []
+    for m in meas:
+        if isinstance(m, Pseudorange):
+            el, az = geo[(int(round(m.t * 1e9)), m.sv_id)]
+            if 0.0 < el < 0.5 * math.pi - 1e-9:
+                st = StreetShadow(t=m.t, elevation=np.array([el]), azimuth=np.array([az]),
+                                  visible=np.array([True]), **sb.street)
+                m = MappedPseudorange(m, st, sigma_nlos_m)
+        out.append(m)
+    return out
 
 
 # -------------------------------------------------------------------------------- father LOS
@@ -1913,6 +1945,7 @@ def son_inputs(flight_dir, config: SonConfig, *, tracks=None) -> SonInputs:
             los = LosBuild([], np.zeros(0), {})
         shadow = (build_shadow(flight, son, config.shadow, prb)
                   if config.shadow.enabled and not config.full_sky else ShadowBuild([], "off"))
+        meas = map_aided_pseudoranges(flight, son, meas, shadow, config.shadow.nlos_sigma_m)
         meas += shadow.measurements
         arrival += [m.t for m in shadow.measurements]
         if config.use_los:
@@ -2268,7 +2301,7 @@ def config_from_options(name: str, opts: dict, flight) -> SonConfig:
         CLI options: ``los`` (None/"auto": vision for a flight with images, else truth),
         ``seed`` (default: the flight's), ``pixel_sigma``, ``engine``, ``gate_prob``,
         ``output_rate``, ``converge_s``, ``no_baro``, ``no_mag``, ``use_fix``, ``init``,
-        ``no_shadow``.
+        ``no_shadow``, ``nlos_sigma``.
     flight : coopnav.io.Flight
 
     Returns
@@ -2301,6 +2334,8 @@ def config_from_options(name: str, opts: dict, flight) -> SonConfig:
         overrides["use_fix"] = True
     if opts.get("no_shadow"):
         overrides["shadow_enabled"] = False
+    if opts.get("nlos_sigma") is not None:
+        overrides["shadow_nlos_sigma_m"] = float(opts["nlos_sigma"])
     if opts.get("init") is not None:
         overrides["init_mode"] = opts["init"]
     return SonConfig.from_name(name, **overrides)
@@ -2455,6 +2490,9 @@ def add_arguments(estimate_parser, compare_parser) -> None:
                     help="son: the receiver's fix replaces the pseudoranges at epochs with >= 4 satellites")
         _add_shared(g, p, "--no-shadow", action="store_true", dest="no_shadow",
                     help="son: no shadow matching against the flight's city model (map.yaml + gnss0/sky.csv)")
+        _add_shared(g, p, "--nlos-sigma", type=float, default=None, dest="nlos_sigma",
+                    help="son: map-aided pseudorange weighting, the 1-sigma of a reflection's excess path, m "
+                         "(default off; 15 for a street with reflections)")
         _add_shared(g, p, "--init", choices=("auto", "fix", "father", "aligned"), default=None,
                     help="son: initialisation from the first fix, the father + LOS, auto (default), or aligned "
                          "(simulation: truth + an error drawn from the aligned covariance)")
@@ -2465,7 +2503,8 @@ def add_arguments(estimate_parser, compare_parser) -> None:
 
 def _opts(args) -> dict:
     keys = ("config", "configs", "max_pseudoranges", "no_los", "los", "seed", "pixel_sigma", "no_baro", "no_mag",
-            "use_fix", "no_shadow", "init", "engine", "gate_prob", "output_rate", "converge_s", "out")
+            "use_fix", "no_shadow", "nlos_sigma", "init", "engine", "gate_prob", "output_rate", "converge_s",
+            "out")
     return {k: getattr(args, k) for k in keys if hasattr(args, k)}
 
 

@@ -95,4 +95,5 @@ def default_models() -> dict:
         m.Pseudorange: pseudorange.pseudorange,
         m.BaroAltitude: baro.altitude,
         shadow.StreetShadow: shadow.shadow_match,
+        shadow.MappedPseudorange: shadow.mapped_pseudorange,
     }

@@ -69,7 +69,8 @@ from filters.measurements import _scalar
 from filters.models import Linearization, ModelContext
 from filters.so3 import skew
 
-__all__ = ["StreetShadow", "shadow_match", "cross_track_offset", "likelihood", "SHADOW_GRID"]
+__all__ = ["StreetShadow", "shadow_match", "cross_track_offset", "likelihood", "SHADOW_GRID", "MappedPseudorange",
+           "mapped_pseudorange", "visible_probability"]
 
 #: grid points of the posterior over the street (more when the prior is narrow or outside it)
 SHADOW_GRID = 401
@@ -326,3 +327,70 @@ def shadow_match(state, meas: StreetShadow, layout, ctx: ModelContext) -> Linear
     R = P0 * V1 / (P0 - V1)
     y = (m1 - s0) * (P0 + R) / P0
     return Linearization(np.array([y]), H, np.array([[R]]), "shadow", gated=False)
+
+
+@dataclass(frozen=True, eq=False)
+class MappedPseudorange:
+    """A pseudorange whose noise accounts for the chance that the walls hide its satellite
+    (3-D-mapping-aided weighting): a satellite the street's geometry says is blocked at the
+    filter's position is tracked, if at all, through a reflection, whose excess path (metres to
+    tens of metres) a line-of-sight model does not have.
+
+    Parameters
+    ----------
+    pr : filters.measurements.Pseudorange
+    street : StreetShadow
+        The street (its ``elevation``, ``azimuth`` and ``visible`` are those of this one
+        satellite, tracked).
+    sigma_nlos_m : float
+        1σ of a reflection's excess path, m (> 0).
+    """
+
+    pr: object
+    street: StreetShadow
+    sigma_nlos_m: float = 15.0
+
+    def __post_init__(self) -> None:
+        _scalar(self, "sigma_nlos_m", positive=True)
+        if self.street.elevation.shape != (1,):
+            raise ValueError("MappedPseudorange.street: expected the geometry of one satellite")
+
+    @property
+    def t(self) -> float:
+        return self.pr.t
+
+
+def visible_probability(state, meas: StreetShadow, P: np.ndarray, layout) -> float:
+    """Probability that the one satellite of ``meas`` clears its wall, over the filter's
+    Gaussian cross-track marginal (closed form: ``Φ(σ (b − ŝ) / √(σ_b² + σ_wall² + P_ss))``)."""
+    e = meas.cross_axis_n
+    p_ant = state.p_n + state.C_nb @ meas.lever_arm_b
+    A = -meas.wall_top_d_m + float(p_ant[2])
+    if A <= 0.0:
+        return 1.0
+    el, az = float(meas.elevation[0]), float(meas.azimuth[0])
+    sin_rel = math.sin(az - meas.axis_azimuth)
+    if abs(sin_rel) < 1e-6:
+        return 1.0
+    side = 1.0 if sin_rel > 0.0 else -1.0
+    k = abs(sin_rel) / math.tan(el)
+    b = side * (meas.half_width_m - A * k)
+    p = layout.p
+    P_pp = np.asarray(P)[p, p]
+    var = (k * k * (meas.sigma_height_m**2 + float(P_pp[2, 2]))
+           + (A * abs(sin_rel) / math.sin(el) ** 2 * math.radians(meas.sigma_edge_deg)) ** 2
+           + meas.sigma_wall_m**2 + float(e @ P_pp @ e))
+    s0 = cross_track_offset(p_ant, meas)
+    return float(ndtr(side * (b - s0) / math.sqrt(var)))
+
+
+def mapped_pseudorange(state, meas: MappedPseudorange, layout, ctx: ModelContext) -> Linearization:
+    """:func:`filters.models.pseudorange.pseudorange` with ``R + (1 − P_vis) σ_nlos²``."""
+    from filters.models.pseudorange import pseudorange
+
+    lin = pseudorange(state, meas.pr, layout, ctx)
+    if ctx.P is None:
+        raise ValueError("mapped_pseudorange: needs the filter's covariance in ModelContext.P")
+    p_vis = visible_probability(state, meas.street, ctx.P, layout)
+    R = lin.R + (1.0 - p_vis) * meas.sigma_nlos_m**2
+    return lin._replace(R=R)

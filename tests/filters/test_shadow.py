@@ -237,3 +237,35 @@ def test_guards_name_the_field():
     with pytest.raises(ValueError, match="center_ne"):
         StreetShadow(0.0, 0.0, (0.0, np.nan), HALF, WALL_D, np.radians([70.0]), np.radians([90.0]),
                      np.array([True]))
+
+
+def test_mapped_pseudorange_inflates_the_noise_of_a_satellite_the_walls_hide():
+    from filters.measurements import Pseudorange
+    from filters.models import pseudorange as prm
+    from filters.models.pseudorange import EcefOrigin
+    from filters.models.shadow import MappedPseudorange, mapped_pseudorange, visible_probability
+
+    layout = StateLayout.with_clock()
+    lat, lon = np.radians(40.83), np.radians(14.24)
+    sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+    C_en = np.array([[-sl * co, -so, -cl * co], [-sl * so, co, -cl * so], [cl, 0.0, -sl]])
+    origin = EcefOrigin(C_en=C_en, p_e0=6.37e6 * np.array([cl * co, cl * so, sl]))
+    sat = origin.p_e0 + 2.0e7 * (C_en @ np.array([0.1, 0.3, -0.95]))
+    pr = Pseudorange(0.0, "G05", float(np.linalg.norm(sat - origin.p_e0)) + 12.0, sat, 0.0, 0.0, 0.0, 2.0)
+    ctx = ModelContext(np.zeros(3), np.zeros(3), origin, P=_P(1.0))
+    base = prm.pseudorange(_state([0.0, 0.0, -15.0]), pr, layout, ctx)
+    b = _threshold(80.0, 90.0, 38.0)  # east satellite clears the east wall west of b ≈ 3.3 m
+    street = _meas([80.0], [90.0], [True])
+    for s0, hidden in ((b - 3.0, False), (b + 3.0, True)):
+        st = _state([0.0, s0, -15.0])
+        lin = mapped_pseudorange(st, MappedPseudorange(pr, street, 15.0), layout, ctx)
+        ref = prm.pseudorange(st, pr, layout, ctx)
+        np.testing.assert_array_equal(lin.H, ref.H)  # the Jacobian is the pseudorange's
+        np.testing.assert_array_equal(lin.y, ref.y)
+        p_vis = visible_probability(st, street, ctx.P, layout)
+        assert float(lin.R[0, 0]) == pytest.approx(float(base.R[0, 0]) + (1.0 - p_vis) * 225.0)
+        assert (p_vis < 0.05) if hidden else (p_vis > 0.95)
+    with pytest.raises(ValueError, match="sigma_nlos_m"):
+        MappedPseudorange(pr, street, 0.0)
+    with pytest.raises(ValueError, match="one satellite"):
+        MappedPseudorange(pr, _meas([80.0, 70.0], [90.0, 270.0], [True, True]), 15.0)

@@ -64,8 +64,12 @@ same range to < 1 mm. Applying that Sagnac term on top of ``sv_p_e`` would count
 (an error of up to ~40 m). ``iono_model_m``/``tropo_model_m`` are evaluated at the true antenna
 position (a receiver uses its estimate; the difference is < 2 cm for height errors < 10 m).
 
-Not modelled: cycle slips inside a pass, non-line-of-sight reflections (the canyon only scales
-multipath up and cuts the sky), group delays (TGD), L2/L5, receiver time-tag errors.
+Non-line-of-sight reception in a canyon is optional (``ReceiverErrorParams.nlos_prob``, off by
+default): a hidden satellite tracked through a reflection off the opposite wall, its code and
+carrier delayed by the extra path, its Doppler left at the direct path's.
+
+Not modelled: cycle slips inside a pass, diffraction as a tracking effect (only a C/N0 loss
+near an edge), group delays (TGD), L2/L5, receiver time-tag errors.
 """
 
 from .almanac import (

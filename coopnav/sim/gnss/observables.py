@@ -192,6 +192,19 @@ class ReceiverErrorParams:
         1-sigma initial clock bias (s) and drift (s/s).
     ambiguity_max_cycles : int
         Integer ambiguities are uniform in [-max, max].
+    nlos_prob : float
+        Non-line-of-sight reception (a canyon mask only; 0 = off, the default): the share of
+        the time a satellite the walls hide is tracked anyway, through a reflection off the
+        opposite wall, in [0, 1). Episodes per satellite are a two-state Markov chain with
+        mean NLOS duration ``nlos_episode_s``; the reflected path is longer by
+        ``2 d cos(el) |sin(az − axis)|`` (``d`` the distance to the reflecting wall), which
+        delays code and carrier alike (the Doppler is left at the direct path's), and the
+        signal is ``nlos_cn0_loss_db`` weaker. Drawn from a child of the receiver's generator,
+        so that every other error of the flight is the same with and without it.
+    nlos_episode_s : float
+        Mean duration of an NLOS episode, s.
+    nlos_cn0_loss_db : float
+        C/N0 loss of a reflected signal, dB.
     """
 
     cn0_zenith_dbhz: float = 47.0
@@ -214,6 +227,9 @@ class ReceiverErrorParams:
     clock_bias0_sigma_s: float = 1.0e-5
     clock_drift0_sigma: float = 2.0e-7
     ambiguity_max_cycles: int = 1_000_000
+    nlos_prob: float = 0.0
+    nlos_episode_s: float = 20.0
+    nlos_cn0_loss_db: float = 8.0
 
     def __post_init__(self) -> None:
         _check_positive(self, ("cn0_zenith_dbhz", "cn0_horizon_dbhz", "cn0_edge_ramp_deg",
@@ -235,6 +251,10 @@ class ReceiverErrorParams:
                              "outside (0, 1]")
         if int(self.ambiguity_max_cycles) < 0:
             raise ValueError(f"ambiguity_max_cycles: {self.ambiguity_max_cycles} must be >= 0")
+        if not 0.0 <= self.nlos_prob < 1.0:
+            raise ValueError(f"nlos_prob: {self.nlos_prob} outside [0, 1)")
+        _check_positive(self, ("nlos_episode_s",))
+        _check_positive(self, ("nlos_cn0_loss_db",), allow_zero=True)
 
     def clock_q(self) -> tuple[float, float]:
         """White-noise densities of the two-state clock: (q_bias m^2/s, q_drift m^2/s^3)."""
@@ -645,6 +665,8 @@ class GnssTruth:
         True L1 ionospheric (group) and tropospheric delays, m.
     code_multipath_m, phase_multipath_m, code_noise_m : (N,)
         The receiver errors in the row, m.
+    nlos_m : (N,)
+        Excess path of a row tracked through a reflection (``nlos_prob``), m; 0 for a direct one.
     sky_t_s, sky_sv_id, sky_elevation, sky_azimuth, sky_tracked : (M,)
         The receiver's view of the almanac (what a u-blox UBX-NAV-SAT message reports, written
         to ``gnss0/sky.csv``): every healthy satellite above the cut-off at every epoch, its
@@ -665,6 +687,7 @@ class GnssTruth:
     code_multipath_m: np.ndarray
     phase_multipath_m: np.ndarray
     code_noise_m: np.ndarray
+    nlos_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     sky_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     sky_sv_id: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     sky_elevation: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -820,13 +843,16 @@ def simulate_receiver(
 
     p_n = ecef_to_ned(p_r, origin)
     blocking = receiver.mask.blocking_elevation(azimuth, p_n)
-    visible = (elevation > blocking) & (elevation > 0.0)
+    los_clear = (elevation > blocking) & (elevation > 0.0)
+    nlos_m = _nlos(receiver, prm, t_s, elevation, azimuth, p_n, los_clear, rng)
+    visible = los_clear | (nlos_m > 0.0)  # tracked: directly or through a reflection
 
     # Signal power: elevation pattern, loss near an obstacle edge, fluctuation.
     margin = elevation - receiver.mask.obstruction_elevation(azimuth, p_n)
     edge = np.clip(1.0 - margin / np.radians(prm.cn0_edge_ramp_deg), 0.0, 1.0)
     cn0 = (cn0_model(elevation, prm) - prm.cn0_edge_loss_db * edge
            + prm.cn0_noise_db * rng.standard_normal((K, S)))
+    cn0 = np.where(nlos_m > 0.0, cn0 - prm.nlos_cn0_loss_db, cn0)
 
     # Receiver clock.
     bias, drift = _clock(rng, t_s, prm)
@@ -863,8 +889,8 @@ def simulate_receiver(
 
     # Observables.
     clock_terms = bias[:, None] - (sv_clock_m + sv_clk_err)
-    pseudorange = rho_true + clock_terms + iono_true + tropo_true + mp_code + n_code
-    phase_m = rho_true + clock_terms - iono_true + tropo_true + mp_phase + n_phase
+    pseudorange = rho_true + clock_terms + iono_true + tropo_true + mp_code + n_code + nlos_m
+    phase_m = rho_true + clock_terms - iono_true + tropo_true + mp_phase + n_phase + nlos_m
 
     # Range rate including the transmit-time and frame-rotation derivatives (first order in
     # rho_dot / c); users may drop those (< 1 cm/s) and use u . (v_sv - v_rx).
@@ -911,10 +937,40 @@ def simulate_receiver(
         ephemeris_range_m=(rho_true - rho_brdc)[kk, ss],
         sv_clock_error_m=sv_clk_err[kk, ss], iono_m=iono_true[kk, ss],
         tropo_m=tropo_true[kk, ss], code_multipath_m=mp_code[kk, ss],
-        phase_multipath_m=mp_phase[kk, ss], code_noise_m=n_code[kk, ss],
+        phase_multipath_m=mp_phase[kk, ss], code_noise_m=n_code[kk, ss], nlos_m=nlos_m[kk, ss],
         **_sky(t_s, alm.prn, elevation, azimuth, visible, receiver.mask.elevation_mask_deg),
     )
     return raw, truth
+
+
+def _nlos(receiver, prm, t_s, elevation, azimuth, p_n, los_clear, rng) -> np.ndarray:
+    """Excess path of the satellites tracked through a reflection, m, (K, S); 0 elsewhere
+    (``ReceiverErrorParams.nlos_prob``)."""
+    K, S = elevation.shape
+    out = np.zeros((K, S))
+    mask = receiver.mask
+    if prm.nlos_prob <= 0.0 or not isinstance(mask, CanyonMask):
+        return out
+    hidden = ~los_clear & (elevation > np.radians(mask.elevation_mask_deg))
+    child = np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
+    dt = float(np.median(np.diff(t_s))) if K > 1 else 1.0
+    p_leave = min(dt / prm.nlos_episode_s, 1.0)
+    p_enter = min(p_leave * prm.nlos_prob / (1.0 - prm.nlos_prob), 1.0)
+    state = child.random(S) < prm.nlos_prob
+    u = child.random((K, S))
+    on = np.empty((K, S), dtype=bool)
+    for k in range(K):
+        if k:
+            state = np.where(state, u[k] >= p_leave, u[k] < p_enter)
+        on[k] = state
+    axis = np.radians(mask.axis_azimuth_deg)
+    s = -p_n[:, 0] * np.sin(axis) + p_n[:, 1] * np.cos(axis)
+    sin_rel = np.sin(azimuth - axis)
+    half = 0.5 * mask.width_m
+    # the reflecting wall is the one on the far side from the satellite
+    d = np.maximum(np.where(sin_rel > 0.0, half + s[:, None], half - s[:, None]), 0.0)
+    excess = 2.0 * d * np.cos(elevation) * np.abs(sin_rel)
+    return np.where(hidden & on, np.maximum(excess, 0.05), 0.0)
 
 
 def _sky(t_s, prn, elevation, azimuth, visible, cutoff_deg: float) -> dict:

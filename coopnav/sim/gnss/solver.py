@@ -208,6 +208,10 @@ def _grid(shape, k, s, values, fill=np.nan):
     return out
 
 
+_MAX_COND = 1e10  # normal-matrix condition number above which an epoch has no fix
+_H_MIN_M, _H_MAX_M = -1000.0, 20000.0  # plausible receiver heights (the fix.csv schema's)
+
+
 def _batched_solve(N: np.ndarray, g: np.ndarray, ok: np.ndarray):
     """Solve N x = g per epoch where ok; identity elsewhere (x = 0)."""
     n = N.shape[-1]
@@ -260,10 +264,16 @@ def solve_single_point(raw: RawObservations, params: SolverParams | None = None,
         res = np.where(used, y - (r + x[:, None, 3]), 0.0)
         N = np.einsum("ksi,ks,ksj->kij", H, W, H)
         g = np.einsum("ksi,ks,ks->ki", H, W, res)
+        # a degenerate geometry (four satellites nearly in a plane) has no fix
+        ok &= np.linalg.cond(np.where(ok[:, None, None], N, np.eye(4))) < _MAX_COND
         dx, _ = _batched_solve(N, g, ok)
         x = x + dx
         if np.all(np.abs(dx[ok]) < _CONVERGED_M):
             break
+    # a receiver reports no fix it cannot vouch for: one that did not converge (and, below, one
+    # off the earth's surface: reflected signals in a street can pull a four-satellite solution
+    # kilometres away)
+    ok &= np.all(np.isfinite(x), axis=1) & (np.abs(dx).max(axis=1) < 1.0)
 
     # Final geometry, residuals and covariance at the solution.
     los = sv_p - x[:, None, :3]
@@ -313,6 +323,7 @@ def solve_single_point(raw: RawObservations, params: SolverParams | None = None,
     # Invalid epochs sit at the earth's centre; give the conversion a harmless point instead.
     x_safe = np.where(ok[:, None], x[:, :3], np.array([6378137.0, 0.0, 0.0]))
     lat_deg, lon_deg, h_m = ecef_to_geodetic(x_safe)
+    ok = ok & (h_m > _H_MIN_M) & (h_m < _H_MAX_M)
     C_en = C_en_at(np.radians(lat_deg), np.radians(lon_deg))
     C_ne = np.swapaxes(C_en, -1, -2)
     P_n = C_ne @ P[:, :3, :3] @ C_en

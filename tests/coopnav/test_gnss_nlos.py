@@ -1,0 +1,113 @@
+"""Non-line-of-sight reception in the canyon (``ReceiverErrorParams.nlos_prob``): satellites the
+walls hide, tracked through a reflection off the opposite wall with a longer path."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from coopnav.io import Flight
+from coopnav.paths import data_path
+from coopnav.sim.gnss.masks import CanyonMask
+from coopnav.sim.gnss.observables import ReceiverErrorParams
+from coopnav.sim.simulate import simulate_flight
+
+SEED, DURATION = 8671, 120.0
+
+
+def _canyon_with(tmp_path, **gnss) -> Path:
+    doc = yaml.safe_load(data_path("scenarios", "canyon.yaml").read_text())
+    son = next(v for v in doc["vehicles"] if v["name"] == "son")
+    son["gnss"].update(gnss)
+    p = tmp_path / f"canyon_{'_'.join(f'{k}{v}' for k, v in gnss.items())}.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    return p
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("nlos")
+    out = {}
+    for tag, gnss in (("direct", {}), ("nlos", {"nlos_prob": 0.3})):
+        d = tmp / tag
+        simulate_flight(_canyon_with(tmp, **gnss), d, seed=SEED, duration_s=DURATION, images=False,
+                        progress=False, overwrite=True)
+        out[tag] = Flight.open(d)
+    return out
+
+
+def _rows(fl):
+    raw = fl.table("son", "gnss0/raw")
+    return {(int(t), str(s)): i for i, (t, s) in enumerate(zip(raw["t_ns"], raw["sv_id"]))}, raw
+
+
+def test_reflected_satellites_are_hidden_ones_with_a_longer_path(pair):
+    d_rows, d_raw = _rows(pair["direct"])
+    n_rows, n_raw = _rows(pair["nlos"])
+    assert set(d_rows) <= set(n_rows)  # every direct row is still there ...
+    extra = sorted(set(n_rows) - set(d_rows))
+    assert extra  # ... plus the reflected ones
+    gt = pair["nlos"].table("son", "groundtruth")
+    mask = CanyonMask(20.0, 53.0, 0.0)
+    for key in extra[:: max(1, len(extra) // 50)]:
+        i = n_rows[key]
+        k = int(np.searchsorted(gt["t_ns"], key[0]))
+        p = np.array([gt["p_x"][k], gt["p_y"][k], gt["p_z"][k] - 0.1])
+        assert not mask.visible(np.array([n_raw["elevation"][i]]), np.array([n_raw["azimuth"][i]]), p)[0]
+    # the direct rows' errors are those of the flight without reflections (a child generator)
+    common = [(d_rows[k], n_rows[k]) for k in d_rows]
+    a, b = np.array(common).T
+    np.testing.assert_array_equal(d_raw["pseudorange"][a], n_raw["pseudorange"][b])
+    # the sky view says tracked for the reflected ones too
+    sky = pair["nlos"].table("son", "gnss0/sky")
+    tracked = {(int(t), str(s)) for t, s, f in zip(sky["t_ns"], sky["sv_id"], sky["tracked"]) if f == 1}
+    assert tracked == set(n_rows)
+
+
+def test_share_of_hidden_time_tracked_and_the_excess_path(pair, tmp_path):
+    sky_d = pair["direct"].table("son", "gnss0/sky")
+    sky_n = pair["nlos"].table("son", "gnss0/sky")
+    hidden = np.asarray(sky_d["tracked"]) == 0
+    share = float(np.mean(np.asarray(sky_n["tracked"])[hidden] == 1))
+    # a two-state chain of 20-s episodes over 120 s: loose bounds around 0.3
+    assert 0.15 < share < 0.45
+    d_rows, d_raw = _rows(pair["direct"])
+    n_rows, n_raw = _rows(pair["nlos"])
+    extra = [n_rows[k] for k in set(n_rows) - set(d_rows)]
+    cn0 = np.asarray(n_raw["cn0"])[extra]
+    assert np.median(cn0) < np.median(np.asarray(d_raw["cn0"])) - 4.0  # reflected: weaker
+    # the receiver's own fix stays plausible or is withheld (the solver refuses wild epochs)
+    fix = pair["nlos"].table("son", "gnss0/fix")
+    assert np.all((np.asarray(fix["h"]) > -1000.0) & (np.asarray(fix["h"]) < 20000.0))
+    with pytest.raises(ValueError, match="nlos_prob"):
+        ReceiverErrorParams(nlos_prob=1.0)
+    with pytest.raises(ValueError, match="nlos_episode_s"):
+        ReceiverErrorParams(nlos_episode_s=0.0)
+
+
+def test_the_son_filter_and_shadow_matching_run_on_reflections(pair):
+    from coopnav.estimation.son import SonConfig, run_son
+
+    on = run_son(pair["nlos"], SonConfig.from_name("ins+los+pr2", los_source="truth"))
+    assert on.summary["shadow_used"] > 0 and math.isfinite(on.summary["pos_rmse_m"])
+    assert on.summary["pos_max_m"] < 200.0
+
+
+def test_map_aided_weighting_runs_and_is_wired(pair):
+    from coopnav.estimation.son import SonConfig, run_son, son_inputs
+    from filters.models.shadow import MappedPseudorange
+
+    cfg = SonConfig.from_name("ins+los+pr2", los_source="truth", shadow_nlos_sigma_m=15.0)
+    d = son_inputs(pair["nlos"], cfg)
+    mapped = [m for m in d.meas if isinstance(m, MappedPseudorange)]
+    assert mapped and len(mapped) == len(d.prb.measurements)
+    r = run_son(pair["nlos"], cfg)
+    assert r.summary["pr_used"] > 0 and math.isfinite(r.summary["pos_rmse_m"])
+    off = son_inputs(pair["nlos"], SonConfig.from_name("ins+los+pr2", los_source="truth"))
+    assert not any(isinstance(m, MappedPseudorange) for m in off.meas)
+    with pytest.raises(ValueError, match="nlos_sigma_m"):
+        SonConfig.from_name("ins+los+pr2", shadow_nlos_sigma_m=-1.0)
