@@ -376,6 +376,10 @@ def broadcast_relative_position(flight, tracker: str, target: str, t_ns: np.ndar
     n = t_ns.shape[0]
     out = np.full((n, 3), np.nan)
     out_rate = np.full((n, 3), np.nan)
+    if t_fix.size == 0:
+        # no own fix at all (a son in a canyon): no relative position, hence no navigation hint;
+        # every frame becomes "no measurement" with its reason in track.csv
+        return out, out_rate
     i = np.searchsorted(t_rx, t_ns, side="right") - 1  # last message received by the frame
     t = np.asarray(t_ns, dtype=np.int64) * 1e-9
     ok = i >= 0

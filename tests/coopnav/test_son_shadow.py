@@ -138,3 +138,14 @@ def test_validate_checks_the_city_model(canyon, tmp_path):
     (bad / "map.yaml").write_text(text.replace("sigma_wall_m: 0.5", "sigma_wall_m: -0.5"))
     errs = validate_flight(bad)
     assert len(errs) == 1 and errs[0].file == "map.yaml" and errs[0].field.endswith("sigma_wall_m")
+
+
+def test_a_tracker_without_any_fix_gets_no_hint_instead_of_an_exception(fl):
+    # the son in the canyon never has a fix (≤ 3 satellites): the vision front-end's relative
+    # position, hence its navigation hint, is NaN at every frame ("no measurement", no_hint)
+    from coopnav.pipeline.track import broadcast_relative_position
+
+    assert fl.table("son", "gnss0/fix")["t_ns"].size == 0
+    t_ns = np.asarray(fl.table("son", "cam0")["t_ns"])
+    rho, rate = broadcast_relative_position(fl, "son", "father", t_ns)
+    assert rho.shape == (t_ns.size, 3) and np.all(np.isnan(rho)) and np.all(np.isnan(rate))
