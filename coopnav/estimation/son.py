@@ -1469,8 +1469,7 @@ def initial_son_state(flight, son: str, imu, ahrs, baro: list, los: LosBuild, cf
         if not los.measurements:
             raise ValueError(
                 f"initialisation: no LOS to the father with a broadcast position (and no fix); LOS frames "
-                f"{dict(los.frames)}. With --los vision the tracker's navigation hints need the son's own GNSS "
-                "fix, which a son that never has one does not get (track.csv: no_hint): use --los truth")
+                f"{dict(los.frames)} (with --los vision: see the reasons in results/track.csv)")
         if not baro:
             raise ValueError(f"vehicle {son!r}: the father initialisation needs the barometer (no baro0)")
         t_a, C_a, sig_tilt, sig_yaw = ahrs

@@ -28,8 +28,10 @@ position fix available at the two vehicles")
   The difference is then propagated to the frame time with the two broadcast velocities,
   ``rho(t) = rho(t_valid) + (v_target − v_tracker)(t − t_valid)`` (a message without velocity
   is held constant). At the simulator's 1 Hz link this removes a 0.5 s staleness that is worth
-  up to ~10 px at the paper's relative speeds. Messages older than ``max_hint_age_s`` (a
-  link outage) give no hint: the detector then reports ``no_hint``; a track continues on
+  up to ~10 px at the paper's relative speeds. A tracker without any GNSS fix takes its own
+  position from :func:`own_navigation` (a son: its own filter without the camera). Messages
+  older than ``max_hint_age_s`` (a link outage) give no hint: the detector then reports
+  ``no_hint``; a track continues on
   eq. (4), which needs no relative position.
 * **Range hint**: ``|rho_n|`` (the tracker does this itself).
 * **Templates**: the detector's starting template is the best of the database bin nearest
@@ -335,8 +337,46 @@ def _pick_tracker(flight, tracker: str | None) -> str:
     raise ValueError(f"{flight.root}/flight.yaml: no vehicle has a cam0 sensor and targets")
 
 
+def own_navigation(flight, tracker: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """The tracker's own antenna position and velocity for the hints.
+
+    Its GNSS fixes (``gnss0/fix.csv``). A son that has none (the canyon: ≤ 3 satellites)
+    navigates with its own filter without the camera, as it would in flight: the son EKF's
+    ``ins+prall`` solution (IMU, barometer, magnetometer, every pseudorange, shadow matching;
+    :func:`coopnav.estimation.son.run_son`), started from the father as that filter starts —
+    with the first frame's LOS to the father, which the front-end has not produced yet: that
+    one LOS comes from the labels (simulation), standing for a first detection.
+
+    Returns
+    -------
+    t_s : (M,) s
+    p_n, v_n : (M, 3) m, m/s
+        NED, at the antenna.
+    source : {"fix", "son_filter", "none"}
+    """
+    from coopnav.flightstats import fix_positions_n
+
+    if "gnss0" in flight.vehicle(tracker).sensors:
+        fix = flight.table(tracker, "gnss0/fix")
+        if np.asarray(fix["t_ns"]).size:
+            t_fix, p_fix = fix_positions_n(flight, tracker)
+            v_fix = np.stack([fix["v_n"], fix["v_e"], fix["v_d"]], -1).astype(float)
+            return np.asarray(t_fix, dtype=float), np.asarray(p_fix, dtype=float).reshape(-1, 3), v_fix, "fix"
+    if flight.vehicle(tracker).role == "son":
+        from coopnav.estimation.son import SonConfig, run_son
+        from filters import so3
+
+        seed = flight.meta.seed if flight.meta.seed is not None else 0
+        run = run_son(flight, SonConfig.from_name("ins+prall", los_seed=seed, init_seed=seed))
+        est = run.estimates
+        lever = np.asarray(flight.sensor_yaml(tracker, "gnss0")["antenna_lever_arm_b"], dtype=float)
+        p_ant = est.p_n + np.einsum("nij,j->ni", so3.quat_to_dcm(est.q_nb), lever)
+        return np.asarray(est.t, dtype=float), p_ant, np.asarray(est.v_n, dtype=float), "son_filter"
+    return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), "none"
+
+
 def broadcast_relative_position(flight, tracker: str, target: str, t_ns: np.ndarray,
-                                max_age_s: float = 5.0, propagate: bool = True
+                                max_age_s: float = 5.0, propagate: bool = True, own=None
                                 ) -> tuple[np.ndarray, np.ndarray]:
     """Relative position tracker → target at each frame from the data link (module docstring).
 
@@ -350,6 +390,9 @@ def broadcast_relative_position(flight, tracker: str, target: str, t_ns: np.ndar
         Messages whose payload is older than this at the frame time give no hint, s.
     propagate : bool
         Propagate to the frame time with the broadcast velocities.
+    own : tuple, optional
+        The tracker's navigation ``(t_s, p_n, v_n, source)`` (:func:`own_navigation`, computed
+        when not given).
 
     Returns
     -------
@@ -359,7 +402,6 @@ def broadcast_relative_position(flight, tracker: str, target: str, t_ns: np.ndar
         Relative velocity target − tracker (broadcast velocity minus the tracker's own GNSS
         velocity at the same epoch), m/s; NaN where either is missing.
     """
-    from coopnav.flightstats import fix_positions_n
     from coopnav.geodesy import geodetic_to_ned
 
     link = flight.link(target, tracker)
@@ -368,17 +410,14 @@ def broadcast_relative_position(flight, tracker: str, target: str, t_ns: np.ndar
     p_tgt = geodetic_to_ned(link["lat_deg"], link["lon_deg"], link["h"], flight.meta.origin)
     p_tgt = np.asarray(p_tgt, dtype=float).reshape(-1, 3)
     v_tgt = np.stack([link["v_n"], link["v_e"], link["v_d"]], -1).astype(float)
-    fix = flight.table(tracker, "gnss0/fix")
-    t_fix, p_fix = fix_positions_n(flight, tracker)
-    p_fix = np.asarray(p_fix, dtype=float).reshape(-1, 3)
-    v_fix = np.stack([fix["v_n"], fix["v_e"], fix["v_d"]], -1).astype(float)
+    t_fix, p_fix, v_fix, _ = own if own is not None else own_navigation(flight, tracker)
 
     n = t_ns.shape[0]
     out = np.full((n, 3), np.nan)
     out_rate = np.full((n, 3), np.nan)
     if t_fix.size == 0:
-        # no own fix at all (a son in a canyon): no relative position, hence no navigation hint;
-        # every frame becomes "no measurement" with its reason in track.csv
+        # no own navigation at all: no relative position, hence no navigation hint; every frame
+        # becomes "no measurement" with its reason in track.csv
         return out, out_rate
     i = np.searchsorted(t_rx, t_ns, side="right") - 1  # last message received by the frame
     t = np.asarray(t_ns, dtype=np.int64) * 1e-9
@@ -487,9 +526,10 @@ def load_inputs(flight_dir: str | os.PathLike, tracker: str | None = None,
     C_nb = so3.quat_to_dcm(attitude_at(ahrs["t_ns"], q, t_ns, ahrs_smooth_s))
     lab = flight.labels(tracker)
     rho, rate, in_fov, u_true, v_true, r_true = {}, {}, {}, {}, {}, {}
+    own = own_navigation(flight, tracker)
     for name in targets:
         rho[name], rate[name] = broadcast_relative_position(flight, tracker, name, t_ns,
-                                                            max_hint_age_s, propagate)
+                                                            max_hint_age_s, propagate, own)
         sel = np.asarray(lab["target"]) == name
         lt = np.asarray(lab["t_ns"])[sel]
         k = np.searchsorted(lt, t_ns)

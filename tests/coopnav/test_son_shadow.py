@@ -140,12 +140,21 @@ def test_validate_checks_the_city_model(canyon, tmp_path):
     assert len(errs) == 1 and errs[0].file == "map.yaml" and errs[0].field.endswith("sigma_wall_m")
 
 
-def test_a_tracker_without_any_fix_gets_no_hint_instead_of_an_exception(fl):
+def test_a_son_without_any_fix_takes_its_hints_from_its_own_filter(fl):
     # the son in the canyon never has a fix (≤ 3 satellites): the vision front-end's relative
-    # position, hence its navigation hint, is NaN at every frame ("no measurement", no_hint)
-    from coopnav.pipeline.track import broadcast_relative_position
+    # position comes from the son's own filter without the camera (ins+prall), as in flight
+    from coopnav.pipeline.track import broadcast_relative_position, own_navigation
 
     assert fl.table("son", "gnss0/fix")["t_ns"].size == 0
+    own = own_navigation(fl, "son")
+    assert own[3] == "son_filter" and own[0].size > 100
     t_ns = np.asarray(fl.table("son", "cam0")["t_ns"])
-    rho, rate = broadcast_relative_position(fl, "son", "father", t_ns)
-    assert rho.shape == (t_ns.size, 3) and np.all(np.isnan(rho)) and np.all(np.isnan(rate))
+    rho, _ = broadcast_relative_position(fl, "son", "father", t_ns, own=own)
+    ok = np.all(np.isfinite(rho), axis=1)
+    assert ok.mean() > 0.9
+    # against the true relative position at the frames (antennas ~ body origins here)
+    gs, gf = fl.table("son", "groundtruth"), fl.table("father", "groundtruth")
+    p = {v: np.column_stack([np.interp(t_ns, g["t_ns"], g[k]) for k in ("p_x", "p_y", "p_z")])
+         for v, g in (("son", gs), ("father", gf))}
+    err = np.linalg.norm(rho[ok] - (p["father"] - p["son"])[ok], axis=1)
+    assert np.median(err) < 8.0  # a few metres at 80-130 m: well inside the detection stripe
