@@ -78,12 +78,12 @@ SHADOW_GRID = 401
 SHADOW_GRID_MAX = 4001
 
 
-def _vec(name: str, value, n: int | None = None, dtype=float) -> np.ndarray:
-    a = np.array(value, dtype=dtype)
+def _vec(name: str, value, n: int | None = None) -> np.ndarray:
+    a = np.array(value, dtype=float)
     if a.ndim != 1 or (n is not None and a.shape[0] != n):
         raise ValueError(f"StreetShadow.{name}: expected a 1-D array{'' if n is None else f' of {n}'}, "
                          f"got shape {a.shape}")
-    if dtype is float and not np.all(np.isfinite(a)):
+    if not np.all(np.isfinite(a)):
         raise ValueError(f"StreetShadow.{name}: contains NaN or inf")
     a.setflags(write=False)
     return a
@@ -197,6 +197,31 @@ def _gauss_smooth(L: np.ndarray, ds: float, sigma: float) -> np.ndarray:
     return np.convolve(padded, ker, mode="valid")
 
 
+def antenna_n(state, meas: StreetShadow) -> tuple[np.ndarray, np.ndarray]:
+    """The antenna's NED position ``p_n + C_nb r_b`` and the lever arm in NED ``C_nb r_b``, m, (3,)."""
+    r_n = state.C_nb @ meas.lever_arm_b
+    return state.p_n + r_n, r_n
+
+
+def wall_thresholds(meas: StreetShadow, h_above_wall_m: float, var_h: float):
+    """Per satellite: the side of its wall (+1 right, −1 left), the cross-track offset ``b`` (m)
+    where it crosses that wall's top, the 1σ of ``b`` without the wall's position error (m) and
+    whether the walls can block it at all (not along the axis); each (S,).
+
+    ``b = side (w − A k)``, ``k = |sin(az − α)| / tan el``; ``σ_b² = k² (σ_H² + var_h) +
+    (A |sin(az − α)| / sin² el · σ_el)²`` (module docstring).
+    """
+    A = float(h_above_wall_m)
+    el = meas.elevation
+    sin_rel = np.sin(meas.azimuth - meas.axis_azimuth)
+    side = np.where(sin_rel >= 0.0, 1.0, -1.0)
+    k = np.abs(sin_rel) / np.tan(el)
+    b = side * (meas.half_width_m - A * k)
+    db_del = A * np.abs(sin_rel) / np.sin(el) ** 2
+    sig_b = np.sqrt(k**2 * (meas.sigma_height_m**2 + var_h) + (db_del * math.radians(meas.sigma_edge_deg)) ** 2)
+    return side, b, np.maximum(sig_b, 1e-3), np.abs(sin_rel) > 1e-6
+
+
 def likelihood(meas: StreetShadow, s: np.ndarray, h_above_wall_m: float, var_h: float) -> np.ndarray:
     """``P(pattern | s)`` on a uniform grid of cross-track offsets (up to a constant).
 
@@ -225,20 +250,11 @@ def likelihood(meas: StreetShadow, s: np.ndarray, h_above_wall_m: float, var_h: 
         return np.ones_like(s)
     ds = float(s[1] - s[0]) if s.size > 1 else 1.0
     w = meas.half_width_m
-    sw = meas.sigma_wall_m
-    el, rel = meas.elevation, meas.azimuth - meas.axis_azimuth
-    sin_rel = np.sin(rel)
-    k = np.abs(sin_rel) / np.tan(el)
-    db_del = A * np.abs(sin_rel) / np.sin(el) ** 2
-    sig_b = np.sqrt(k**2 * (meas.sigma_height_m**2 + var_h) + (db_del * math.radians(meas.sigma_edge_deg)) ** 2)
     eps = meas.outlier_prob
-    sig_b = np.maximum(sig_b, 1e-3)
+    side_i, b, sig_b, informative = wall_thresholds(meas, A, var_h)
     # P(tracked | s) of every satellite at every grid point, (S, G): visible ⇔ side (b − s) > 0
-    side_i = np.where(sin_rel >= 0.0, 1.0, -1.0)
-    b = side_i * (w - A * k)
     p = ndtr(side_i[:, None] * (b[:, None] - s[None, :]) / sig_b[:, None])
     terms = eps + (1.0 - 2.0 * eps) * np.where(meas.visible[:, None], p, 1.0 - p)
-    informative = np.abs(sin_rel) > 1e-6  # along the axis the walls never block
     out = np.ones_like(s)
     for side in (1.0, -1.0):
         # the antenna is on the street's side of this wall: a sharp bound moved by the map error
@@ -246,7 +262,7 @@ def likelihood(meas: StreetShadow, s: np.ndarray, h_above_wall_m: float, var_h: 
         rows = informative & (side_i == side)
         if rows.any():
             Ls *= np.prod(terms[rows], axis=0)
-        out *= _gauss_smooth(Ls, ds, sw)
+        out *= _gauss_smooth(Ls, ds, meas.sigma_wall_m)
     return out
 
 
@@ -274,8 +290,7 @@ def shadow_match(state, meas: StreetShadow, layout, ctx: ModelContext) -> Linear
         raise ValueError("shadow_match: needs the filter's covariance in ModelContext.P")
     p = layout.p
     e = meas.cross_axis_n
-    r_n = state.C_nb @ meas.lever_arm_b
-    p_ant = state.p_n + r_n
+    p_ant, r_n = antenna_n(state, meas)
     H = np.zeros((1, n))
     H[0, p] = e
     H[0, layout.att] = -e @ skew(r_n)  # δp_ant = δp − [C r ×] δθ
@@ -364,24 +379,17 @@ def visible_probability(state, meas: StreetShadow, P: np.ndarray, layout) -> flo
     """Probability that the one satellite of ``meas`` clears its wall, over the filter's
     Gaussian cross-track marginal (closed form: ``Φ(σ (b − ŝ) / √(σ_b² + σ_wall² + P_ss))``)."""
     e = meas.cross_axis_n
-    p_ant = state.p_n + state.C_nb @ meas.lever_arm_b
+    p_ant, _ = antenna_n(state, meas)
     A = -meas.wall_top_d_m + float(p_ant[2])
     if A <= 0.0:
         return 1.0
-    el, az = float(meas.elevation[0]), float(meas.azimuth[0])
-    sin_rel = math.sin(az - meas.axis_azimuth)
-    if abs(sin_rel) < 1e-6:
+    P_pp = np.asarray(P)[layout.p, layout.p]
+    side, b, sig_b, informative = wall_thresholds(meas, A, float(P_pp[2, 2]))
+    if not informative[0]:
         return 1.0
-    side = 1.0 if sin_rel > 0.0 else -1.0
-    k = abs(sin_rel) / math.tan(el)
-    b = side * (meas.half_width_m - A * k)
-    p = layout.p
-    P_pp = np.asarray(P)[p, p]
-    var = (k * k * (meas.sigma_height_m**2 + float(P_pp[2, 2]))
-           + (A * abs(sin_rel) / math.sin(el) ** 2 * math.radians(meas.sigma_edge_deg)) ** 2
-           + meas.sigma_wall_m**2 + float(e @ P_pp @ e))
+    var = float(sig_b[0]) ** 2 + meas.sigma_wall_m**2 + float(e @ P_pp @ e)
     s0 = cross_track_offset(p_ant, meas)
-    return float(ndtr(side * (b - s0) / math.sqrt(var)))
+    return float(ndtr(float(side[0]) * (float(b[0]) - s0) / math.sqrt(var)))
 
 
 def mapped_pseudorange(state, meas: MappedPseudorange, layout, ctx: ModelContext) -> Linearization:
