@@ -329,6 +329,18 @@ class PrConfig:
     doppler_floor_mps : float
         Added in quadrature, m/s: carrier multipath rate, broadcast clock-drift error, the
         neglected earth-rate lever-arm term.
+    nlos_cn0_db : float
+        C/N0 test for reflected (non-line-of-sight) signals, dB; 0 = off. A tracked signal
+        whose C/N0 is more than this below the antenna's open-sky profile at its elevation
+        (``cn0_zenith_dbhz``/``cn0_horizon_dbhz`` of ``gnss0/sensor.yaml``,
+        :func:`filters.models.pseudorange.open_sky_cn0`) is taken for a reflection: its
+        pseudorange and Doppler are not used, the ``K`` are chosen among the others, and
+        shadow matching counts its satellite as hidden. A direct signal loses up to a few dB
+        near a wall's edge (the simulator: 6 dB, 1 dB of fluctuation) and a reflection
+        5–15 dB more than that (Groves, *Principles of GNSS, Inertial, and Multisensor
+        Integrated Navigation Systems*, 2nd ed. 2013, §9.4.4.2 and §10.6.1: C/N0-based NLOS
+        detection); 10 dB sits between the two. A flight whose sensor.yaml lacks the profile
+        runs without the test (``PrBuild.cn0_test``).
     """
 
     max_pr: int | None = None
@@ -350,9 +362,11 @@ class PrConfig:
     doppler: bool = True
     doppler_sigma_45_mps: float = 0.03
     doppler_floor_mps: float = 0.02
+    nlos_cn0_db: float = 10.0
 
     def __post_init__(self) -> None:
         _check_pos(self, ("bias_tau_s", "doppler_sigma_45_mps", "doppler_floor_mps"))
+        _check_nonneg(self, ("nlos_cn0_db",))
         _check_nonneg(self, ("iono_indep_frac",))
         if self.max_pr is not None and (isinstance(self.max_pr, bool) or not isinstance(self.max_pr, int)
                                         or self.max_pr < 0):
@@ -952,6 +966,15 @@ class PrBuild:
         its largest over the flight (rows used), m: the σ of its bias state.
     rates : list of filters.models.doppler.PseudorangeRate
         The Doppler of the same satellites (``cfg.doppler``).
+    used_sv : dict
+        ``epoch t_ns → satellite ids`` whose pseudoranges are used.
+    nlos_sv : dict
+        ``epoch t_ns → satellite ids`` tracked but taken for reflections by the C/N0 test
+        (epochs with none are absent).
+    cn0_test : str
+        ``on``, ``off`` (``nlos_cn0_db`` = 0) or ``no C/N0 profile`` (sensor.yaml lacks it).
+    reflected : (N,) bool or None
+        The C/N0 test's verdict on every row of raw.csv (None when nothing was built).
     """
 
     measurements: list
@@ -961,6 +984,14 @@ class PrBuild:
     bias_sigma_m: dict = field(default_factory=dict)
     rates: list = field(default_factory=list)
     used_sv: dict = field(default_factory=dict)
+    nlos_sv: dict = field(default_factory=dict)
+    cn0_test: str = "off"
+    reflected: np.ndarray | None = None
+
+    @property
+    def nlos_excluded(self) -> int:
+        """Tracked signals the C/N0 test took for reflections (above the elevation cut-off)."""
+        return sum(len(v) for v in self.nlos_sv.values())
 
 
 def _raw_table(flight, vehicle: str):
@@ -1031,6 +1062,7 @@ def build_pseudoranges(flight, vehicle: str, cfg: PrConfig, *, skip_epochs_ns=No
     t_ns = np.asarray(raw["t_ns"], dtype=np.int64)
     el = np.asarray(raw["elevation"], dtype=float)
     ok = el >= math.radians(cfg.min_elevation_deg)
+    nlos, cn0_test = reflected_signals(raw, y, cfg, f"{vehicle}/gnss0/sensor.yaml")
     skip = set(int(t) for t in (skip_epochs_ns if skip_epochs_ns is not None else ()))
     se = np.maximum(np.sin(el), 0.05)
     var_fast = (s0 / se) ** 2 + k_mp * (cfg.multipath_zenith_m / se) ** 2
@@ -1059,11 +1091,15 @@ def build_pseudoranges(flight, vehicle: str, cfg: PrConfig, *, skip_epochs_ns=No
             if ii.size >= 2:
                 clk_rate[ii] = np.gradient(np.asarray(raw["sat_clock"][ii], dtype=float), t_ns[ii] * 1e-9)
     bounds = np.flatnonzero(np.r_[True, t_ns[1:] != t_ns[:-1], True])
+    nlos_sv: dict = {}
     for a, b in zip(bounds[:-1], bounds[1:]):
         rows = [i for i in range(a, b) if ok[i]]
         if int(t_ns[a]) in skip:
             replaced += 1
             continue
+        if any(nlos[i] for i in rows):
+            nlos_sv[int(t_ns[a])] = tuple(str(raw["sv_id"][i]) for i in rows if nlos[i])
+            rows = [i for i in rows if not nlos[i]]
         # highest elevation first, ties by satellite id (deterministic)
         rows.sort(key=lambda i: (-el[i], str(raw["sv_id"][i])))
         if cfg.max_pr is not None and len(rows) > cfg.max_pr:
@@ -1088,7 +1124,44 @@ def build_pseudoranges(flight, vehicle: str, cfg: PrConfig, *, skip_epochs_ns=No
                     sat_v_e=(float(raw["sat_vx"][i]), float(raw["sat_vy"][i]), float(raw["sat_vz"][i])),
                     sat_clock_rate_mps=float(clk_rate[i]), sigma_mps=float(sig_r[i]), lever_arm_b=lever))
     return PrBuild(meas, int(np.sum(ok)), dict(sorted(hist.items())), replaced, dict(sorted(bias_sigma.items())),
-                   rates, used_sv)
+                   rates, used_sv, nlos_sv, cn0_test, nlos)
+
+
+def reflected_signals(raw: dict, sensor: dict, cfg: PrConfig, where: str) -> tuple[np.ndarray, str]:
+    """The C/N0 test of :class:`PrConfig` (``nlos_cn0_db``) on every row of a raw.csv table.
+
+    Parameters
+    ----------
+    raw : dict of arrays
+        ``gnss0/raw`` table (``cn0``, ``elevation``).
+    sensor : dict
+        Its ``sensor.yaml`` (``cn0_zenith_dbhz``, ``cn0_horizon_dbhz``).
+    cfg : PrConfig
+    where : str
+        The sensor.yaml's name, for the error message.
+
+    Returns
+    -------
+    (flags (N,) bool, status str)
+        ``flags[i]``: row i is taken for a reflection; status as ``PrBuild.cn0_test``.
+
+    Raises
+    ------
+    ValueError
+        A profile whose horizon value exceeds its zenith value (naming the file and field).
+    """
+    from filters.models.pseudorange import open_sky_cn0
+
+    n = len(raw["t_ns"])
+    if not cfg.nlos_cn0_db > 0.0:
+        return np.zeros(n, bool), "off"
+    if "cn0_zenith_dbhz" not in sensor or "cn0_horizon_dbhz" not in sensor:
+        return np.zeros(n, bool), "no C/N0 profile"
+    cz, ch = float(sensor["cn0_zenith_dbhz"]), float(sensor["cn0_horizon_dbhz"])
+    if ch > cz:
+        raise ValueError(f"{where}: field 'cn0_horizon_dbhz': {ch} exceeds cn0_zenith_dbhz {cz}")
+    deficit = open_sky_cn0(np.asarray(raw["elevation"], dtype=float), cz, ch) - np.asarray(raw["cn0"], dtype=float)
+    return deficit > cfg.nlos_cn0_db, "on"
 
 
 # ------------------------------------------------------------------------- shadow matching
@@ -1114,7 +1187,8 @@ def build_shadow(flight, vehicle: str, cfg: ShadowConfig, prb: PrBuild) -> Shado
     """One :class:`filters.models.shadow.StreetShadow` per epoch of ``gnss0/sky.csv``.
 
     Tracked = the satellites :func:`build_pseudoranges` used at the epoch; not tracked = the
-    sky's ``tracked == 0`` rows; a tracked satellite left out by ``max_pr`` is not used (see
+    sky's ``tracked == 0`` rows and the signals its C/N0 test took for reflections
+    (``PrConfig.nlos_cn0_db``); a tracked satellite left out by ``max_pr`` is not used (see
     :class:`ShadowConfig`).
 
     Parameters
@@ -1162,7 +1236,10 @@ def build_shadow(flight, vehicle: str, cfg: ShadowConfig, prb: PrBuild) -> Shado
     bounds = np.flatnonzero(np.r_[True, t_ns[1:] != t_ns[:-1], True])
     for a, b in zip(bounds[:-1], bounds[1:]):
         used = set(prb.used_sv.get(int(t_ns[a]), ()))
-        rows = [i for i in range(a, b) if 0.0 < el[i] < 0.5 * math.pi - 1e-9 and (sv[i] in used or not trk[i])]
+        # a signal the C/N0 test took for a reflection: its satellite is hidden
+        hidden = set(prb.nlos_sv.get(int(t_ns[a]), ()))
+        rows = [i for i in range(a, b)
+                if 0.0 < el[i] < 0.5 * math.pi - 1e-9 and (sv[i] in used or sv[i] in hidden or not trk[i])]
         if not rows:
             continue
         out.append(StreetShadow(t=float(t_ns[a] * 1e-9), elevation=el[rows], azimuth=az[rows],
@@ -1355,10 +1432,12 @@ def build_baro(flight, vehicle: str, cfg: BaroConfig, *, bias_state: bool = Fals
 # -------------------------------------------------------------------------------- initialisation
 
 
-def _clock_from_raw(flight, son: str, p_ant_n: np.ndarray, t0: float, v_n: np.ndarray, ecef):
+def _clock_from_raw(flight, son: str, p_ant_n: np.ndarray, t0: float, v_n: np.ndarray, ecef, reflected=None):
     """Clock bias (at ``t0``) and drift from the first raw epoch at or after ``t0``.
 
-    Returns ``(bias, drift, n_sat)`` or None when raw.csv has no epoch after ``t0``.
+    ``reflected`` (raw.csv rows, bool): signals taken for reflections, left out (a reflection's
+    metres of excess path would move the median). Returns ``(bias, drift, n_sat)`` or None when
+    raw.csv has no epoch after ``t0``.
     """
     from filters.models.pseudorange import C_LIGHT, OMEGA_IE
 
@@ -1367,7 +1446,8 @@ def _clock_from_raw(flight, son: str, p_ant_n: np.ndarray, t0: float, v_n: np.nd
     except ValueError:
         return None
     t = np.asarray(raw["t_ns"], dtype=np.int64) * 1e-9
-    later = np.flatnonzero(t >= t0 - 1e-9)
+    direct = np.ones(t.size, bool) if reflected is None else ~np.asarray(reflected, bool)
+    later = np.flatnonzero((t >= t0 - 1e-9) & direct)
     if later.size == 0:
         return None
     te = t[later[0]]
@@ -1395,7 +1475,8 @@ def _clock_from_raw(flight, son: str, p_ant_n: np.ndarray, t0: float, v_n: np.nd
 
 
 def initial_son_state(flight, son: str, imu, ahrs, baro: list, los: LosBuild, cfg: SonInitConfig, layout, ecef,
-                      *, fixes=None, father_bias_cov=None, baro_bias_var: float | None = None):
+                      *, fixes=None, father_bias_cov=None, baro_bias_var: float | None = None,
+                      reflected_rows=None):
     """Initial nominal state and covariance of the son (see the module docstring).
 
     Parameters
@@ -1423,6 +1504,9 @@ def initial_son_state(flight, son: str, imu, ahrs, baro: list, los: LosBuild, cf
     baro_bias_var : float, optional
         Variance of the barometer bias when it is a state (block ``baro_bias``), m²: the same
         for the height.
+    reflected_rows : (N,) bool, optional
+        raw.csv rows the C/N0 test took for reflections (``PrBuild.reflected``): the clock
+        start leaves them out.
 
     Returns
     -------
@@ -1586,7 +1670,7 @@ def initial_son_state(flight, son: str, imu, ahrs, baro: list, los: LosBuild, cf
         raise ValueError(f"init: unknown mode {mode!r}")
     # the receiver clock
     sig_v = float(np.sqrt(np.max(np.diag(P0)[layout.v])))
-    clk = _clock_from_raw(flight, son, p_ant, t0, state0.v_n, ecef)
+    clk = _clock_from_raw(flight, son, p_ant, t0, state0.v_n, ecef, reflected_rows)
     if clk is None:
         bias, drift, sb, sd = 0.0, 0.0, 3.0e5, cfg.clock_drift_sigma
         info["clock"] = "none"
@@ -1988,7 +2072,7 @@ def son_inputs(flight_dir, config: SonConfig, *, tracks=None) -> SonInputs:
             father_cov0 = config.los.bias_sigma_scale**2 * fbc.cov[j]
         state0, P0, t0, init_info = initial_son_state(flight, son, imu, ahrs, baro, los, config.init, layout, ecef,
                                                       fixes=fixes, father_bias_cov=father_cov0,
-                                                      baro_bias_var=baro_var0)
+                                                      baro_bias_var=baro_var0, reflected_rows=prb.reflected)
         for name, var in ((FATHER_BIAS, father_cov0), (BARO_BIAS, baro_var0), *P_blocks.items()):
             if var is not None and layout.has_block(name):
                 sl = layout.block(name)
@@ -2085,6 +2169,8 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
         "pr_rejected": c("pr", "rejected"),
         "pr_available": prb.available,
         "pr_per_epoch": {str(k): v for k, v in prb.per_epoch.items()},
+        "pr_cn0_test": prb.cn0_test,
+        "pr_nlos_excluded": prb.nlos_excluded,
         "baro_used": c("baro", "used"),
         "baro_rejected": c("baro", "rejected"),
         "mag_used": c("mag", "used"),
@@ -2303,7 +2389,7 @@ def config_from_options(name: str, opts: dict, flight) -> SonConfig:
         CLI options: ``los`` (None/"auto": vision for a flight with images, else truth),
         ``seed`` (default: the flight's), ``pixel_sigma``, ``engine``, ``gate_prob``,
         ``output_rate``, ``converge_s``, ``no_baro``, ``no_mag``, ``use_fix``, ``init``,
-        ``no_shadow``, ``nlos_sigma``.
+        ``no_shadow``, ``nlos_sigma``, ``nlos_cn0``.
     flight : coopnav.io.Flight
 
     Returns
@@ -2338,6 +2424,8 @@ def config_from_options(name: str, opts: dict, flight) -> SonConfig:
         overrides["shadow_enabled"] = False
     if opts.get("nlos_sigma") is not None:
         overrides["shadow_nlos_sigma_m"] = float(opts["nlos_sigma"])
+    if opts.get("nlos_cn0") is not None:
+        overrides["pr_nlos_cn0_db"] = float(opts["nlos_cn0"])
     if opts.get("init") is not None:
         overrides["init_mode"] = opts["init"]
     return SonConfig.from_name(name, **overrides)
@@ -2495,6 +2583,9 @@ def add_arguments(estimate_parser, compare_parser) -> None:
         _add_shared(g, p, "--nlos-sigma", type=float, default=None, dest="nlos_sigma",
                     help="son: map-aided pseudorange weighting, the 1-sigma of a reflection's excess path, m "
                          "(default off; 15 for a street with reflections)")
+        _add_shared(g, p, "--nlos-cn0", type=float, default=None, dest="nlos_cn0",
+                    help="son: a signal this many dB below the antenna's open-sky C/N0 is taken for a "
+                         "reflection and not used (default 10; 0 = off)")
         _add_shared(g, p, "--init", choices=("auto", "fix", "father", "aligned"), default=None,
                     help="son: initialisation from the first fix, the father + LOS, auto (default), or aligned "
                          "(simulation: truth + an error drawn from the aligned covariance)")
@@ -2505,7 +2596,7 @@ def add_arguments(estimate_parser, compare_parser) -> None:
 
 def _opts(args) -> dict:
     keys = ("config", "configs", "max_pseudoranges", "no_los", "los", "seed", "pixel_sigma", "no_baro", "no_mag",
-            "use_fix", "no_shadow", "nlos_sigma", "init", "engine", "gate_prob", "output_rate", "converge_s",
+            "use_fix", "no_shadow", "nlos_sigma", "nlos_cn0", "init", "engine", "gate_prob", "output_rate", "converge_s",
             "out")
     return {k: getattr(args, k) for k in keys if hasattr(args, k)}
 

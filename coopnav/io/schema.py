@@ -920,6 +920,10 @@ _GNSS_YAML = YamlKind(
             doc="carrier-phase white noise, 1-sigma"),
         Key("elevation_mask", "float", "rad", required=False, lo=-_PI / 2, hi=_PI / 2,
             doc="elevation mask of the receiver"),
+        Key("cn0_zenith_dbhz", "float", "dB-Hz", required=False, lo=0.0, hi=80.0,
+            doc="open-sky C/N0 of a direct signal at 90 deg elevation (antenna pattern)"),
+        Key("cn0_horizon_dbhz", "float", "dB-Hz", required=False, lo=0.0, hi=80.0,
+            doc="the same at 0 deg; quadratic in the zenith angle in between"),
     ),
 )
 

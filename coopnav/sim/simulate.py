@@ -477,6 +477,9 @@ def _gnss(w: FlightWriter, ctx: SimContext, rng: np.random.Generator, rng_link: 
                 "antenna_lever_arm_b": [float(x) for x in v.r_ba_b],
                 "pseudorange_noise_std": float(code_noise_sigma(np.array([rec.params.cn0_zenith_dbhz]), rec.params)[0]),
                 "elevation_mask": float(np.radians(rec.mask.elevation_mask_deg)),
+                # the antenna's open-sky C/N0 profile: what a direct signal should reach
+                "cn0_zenith_dbhz": float(rec.params.cn0_zenith_dbhz),
+                "cn0_horizon_dbhz": float(rec.params.cn0_horizon_dbhz),
             },
         )
         nvis = np.asarray(s.truth.num_visible)

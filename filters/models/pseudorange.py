@@ -25,7 +25,8 @@ import numpy as np
 from filters.models import Linearization, ModelContext
 from filters.so3 import skew
 
-__all__ = ["EcefOrigin", "pseudorange", "pr_bias_block", "IONO_SCALE", "TROPO_SCALE", "OMEGA_IE", "C_LIGHT"]
+__all__ = ["EcefOrigin", "pseudorange", "pr_bias_block", "open_sky_cn0", "IONO_SCALE", "TROPO_SCALE", "OMEGA_IE",
+           "C_LIGHT"]
 
 #: optional Gauss–Markov block: relative error of the broadcast iono model, common to all satellites
 IONO_SCALE = "pr_iono_scale"
@@ -34,6 +35,31 @@ TROPO_SCALE = "pr_tropo_scale"
 
 OMEGA_IE = 7.2921151467e-5  #: earth rotation rate (IS-GPS-200), rad/s
 C_LIGHT = 299792458.0  #: speed of light, m/s
+
+
+def open_sky_cn0(elevation, zenith_dbhz: float, horizon_dbhz: float) -> np.ndarray:
+    """Open-sky C/N0 of a receiver and antenna against elevation, dB-Hz.
+
+    ``C/N0(el) = C_z − (C_z − C_h) ζ²`` with ``ζ = 1 − el/(π/2)`` the normalised zenith angle
+    (el clipped to [0, π/2]): the antenna gain pattern of a patch antenna, flat near zenith and
+    falling towards the horizon. The simulator draws its signals from it; the son filter
+    compares a tracked signal's C/N0 with it to recognise a reflection (a non-line-of-sight
+    signal arrives several dB weaker than a direct one at the same elevation).
+
+    Parameters
+    ----------
+    elevation : array_like
+        rad.
+    zenith_dbhz, horizon_dbhz : float
+        C/N0 at 90° and 0° elevation, dB-Hz.
+
+    Returns
+    -------
+    ndarray
+        Same shape as ``elevation``, dB-Hz.
+    """
+    z = 1.0 - np.clip(np.asarray(elevation, float), 0.0, np.pi / 2) / (np.pi / 2)
+    return zenith_dbhz - (zenith_dbhz - horizon_dbhz) * z**2
 
 
 @dataclass(frozen=True, eq=False)  # arrays: compare fields explicitly

@@ -111,3 +111,48 @@ def test_map_aided_weighting_runs_and_is_wired(pair):
     assert not any(isinstance(m, MappedPseudorange) for m in off.meas)
     with pytest.raises(ValueError, match="nlos_sigma_m"):
         SonConfig.from_name("ins+los+pr2", shadow_nlos_sigma_m=-1.0)
+
+
+def test_cn0_test_finds_the_reflections_and_nothing_else(pair):
+    from coopnav.estimation.son import PrConfig, reflected_signals
+
+    d_rows, _ = _rows(pair["direct"])
+    n_rows, n_raw = _rows(pair["nlos"])
+    sensor = pair["nlos"].sensor_yaml("son", "gnss0")
+    flags, status = reflected_signals(n_raw, sensor, PrConfig(), "son/gnss0/sensor.yaml")
+    assert status == "on"
+    reflected = np.array([k not in d_rows for k in n_rows], dtype=bool)  # rows in raw order
+    order = np.argsort([n_rows[k] for k in n_rows])
+    reflected = reflected[order]
+    assert reflected.sum() > 20
+    # the simulator's reflections lose 8 dB on top of the 6 dB of a hidden ray's edge loss; a
+    # direct signal loses at most 6 dB (1 dB of fluctuation): 10 dB separates them
+    assert np.array_equal(flags, reflected)
+    off, status_off = reflected_signals(n_raw, sensor, PrConfig(nlos_cn0_db=0.0), "x")
+    assert status_off == "off" and not off.any()
+    no_profile = {k: v for k, v in sensor.items() if not k.startswith("cn0_")}
+    assert reflected_signals(n_raw, no_profile, PrConfig(), "x")[1] == "no C/N0 profile"
+    bad = dict(sensor, cn0_horizon_dbhz=60.0)
+    with pytest.raises(ValueError, match=r"son/gnss0/sensor.yaml: field 'cn0_horizon_dbhz'"):
+        reflected_signals(n_raw, bad, PrConfig(), "son/gnss0/sensor.yaml")
+    with pytest.raises(ValueError, match="nlos_cn0_db"):
+        PrConfig(nlos_cn0_db=-1.0)
+
+
+def test_with_the_cn0_test_the_son_runs_as_without_reflections(pair):
+    """The reflected signals excluded (and their satellites counted as hidden by shadow
+    matching), what is left of a flight with reflections is the flight without them: the same
+    filter output; without the test the reflections cost accuracy and consistency."""
+    from coopnav.estimation.son import SonConfig, run_son
+
+    cfg = SonConfig.from_name("ins+los+pr2", los_source="truth", init_mode="father")
+    direct = run_son(pair["direct"], cfg).summary
+    on = run_son(pair["nlos"], cfg).summary
+    assert on["pr_cn0_test"] == "on" and on["pr_nlos_excluded"] > 20
+    assert direct["pr_nlos_excluded"] == 0
+    assert on["pr_used"] == direct["pr_used"] and on["shadow_used"] == direct["shadow_used"]
+    # (the satellite clock rates differ in the last digits: np.gradient sees more epochs)
+    assert on["pos_rmse_m"] == pytest.approx(direct["pos_rmse_m"], rel=1e-3)
+    off = run_son(pair["nlos"], cfg.replace_flat(pr_nlos_cn0_db=0.0)).summary
+    assert off["pr_cn0_test"] == "off" and off["pr_nlos_excluded"] == 0
+    assert off["pos_rmse_m"] > 1.3 * on["pos_rmse_m"]

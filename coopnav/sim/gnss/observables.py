@@ -263,9 +263,11 @@ class ReceiverErrorParams:
 
 
 def cn0_model(elevation: np.ndarray, params: ReceiverErrorParams) -> np.ndarray:
-    """Open-sky C/N0 against elevation, dB-Hz (quadratic in the zenith angle)."""
-    z = 1.0 - np.clip(np.asarray(elevation, float), 0.0, np.pi / 2) / (np.pi / 2)
-    return params.cn0_zenith_dbhz - (params.cn0_zenith_dbhz - params.cn0_horizon_dbhz) * z**2
+    """Open-sky C/N0 against elevation, dB-Hz (quadratic in the zenith angle,
+    :func:`filters.models.pseudorange.open_sky_cn0`)."""
+    from filters.models.pseudorange import open_sky_cn0
+
+    return open_sky_cn0(elevation, params.cn0_zenith_dbhz, params.cn0_horizon_dbhz)
 
 
 def code_noise_sigma(cn0_dbhz: np.ndarray, params: ReceiverErrorParams) -> np.ndarray:
