@@ -83,6 +83,7 @@ def test_share_of_hidden_time_tracked_and_the_excess_path(pair, tmp_path):
     # the receiver's own fix stays plausible or is withheld (the solver refuses wild epochs)
     fix = pair["nlos"].table("son", "gnss0/fix")
     assert np.all((np.asarray(fix["h"]) > -1000.0) & (np.asarray(fix["h"]) < 20000.0))
+    assert all(np.all(np.abs(np.asarray(fix[k])) < 300.0) for k in ("v_n", "v_e", "v_d"))
     with pytest.raises(ValueError, match="nlos_prob"):
         ReceiverErrorParams(nlos_prob=1.0)
     with pytest.raises(ValueError, match="nlos_episode_s"):

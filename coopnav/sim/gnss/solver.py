@@ -210,6 +210,7 @@ def _grid(shape, k, s, values, fill=np.nan):
 
 _MAX_COND = 1e10  # normal-matrix condition number above which an epoch has no fix
 _H_MIN_M, _H_MAX_M = -1000.0, 20000.0  # plausible receiver heights (the fix.csv schema's)
+_V_MAX_MPS = 300.0  # plausible speed per axis (the fix.csv schema's; a dynamic-platform model refuses more)
 
 
 def _batched_solve(N: np.ndarray, g: np.ndarray, ok: np.ndarray):
@@ -329,6 +330,8 @@ def solve_single_point(raw: RawObservations, params: SolverParams | None = None,
     P_n = C_ne @ P[:, :3, :3] @ C_en
     Pv_n = C_ne @ Pv[:, :3, :3] @ C_en
     v_n = np.einsum("kij,kj->ki", C_ne, xv[:, :3])
+    # a position pulled off by reflections turns the Doppler into a wild velocity as well
+    ok = ok & np.all(np.abs(v_n) < _V_MAX_MPS, axis=1)
     nan = np.where(ok, 1.0, np.nan)
     diag = np.sqrt(np.diagonal(P_n, axis1=1, axis2=2))
     return FixSolution(
