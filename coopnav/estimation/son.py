@@ -93,7 +93,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -740,8 +740,6 @@ class SonConfig:
                 top[k] = v
             else:
                 sub[p][k[len(p) + 1:]] = v
-        from dataclasses import fields
-
         for obj, kv, pre in [(self, top, "")] + [(getattr(self, p), kv, p + "_") for p, kv in sub.items()]:
             bad = sorted(set(kv) - {f.name for f in fields(obj)})
             if bad:
@@ -1432,6 +1430,29 @@ def build_baro(flight, vehicle: str, cfg: BaroConfig, *, bias_state: bool = Fals
 # -------------------------------------------------------------------------------- initialisation
 
 
+def _fixes_without_reflections(flight, son: str, fixes, cfg: PrConfig):
+    """The receiver's fixes without those of epochs where the C/N0 test takes a tracked signal
+    for a reflection (the fix is made of it: metres of excess path in a solution whose
+    reported σ knows nothing of them, and a start from it stays over-confident).
+
+    Returns ``(fixes or None, number dropped)``; unchanged when the test is off or impossible.
+    """
+    if fixes is None or fixes.t_ns.size == 0 or not cfg.nlos_cn0_db > 0.0:
+        return fixes, 0
+    if not (flight.root / son / "gnss0" / "raw.csv").is_file():
+        return fixes, 0
+    raw = flight.table(son, "gnss0/raw")
+    flags, status = reflected_signals(raw, flight.sensor_yaml(son, "gnss0"), cfg, f"{son}/gnss0/sensor.yaml")
+    if status != "on" or not flags.any():
+        return fixes, 0
+    keep = ~np.isin(fixes.t_ns, np.unique(np.asarray(raw["t_ns"], dtype=np.int64)[flags]))
+    if keep.all():
+        return fixes, 0
+    # every per-epoch array (its first axis is the epoch); the lever arm is per receiver
+    cut = {f.name: getattr(fixes, f.name)[keep] for f in fields(fixes) if f.name != "lever_arm_b"}
+    return replace(fixes, **cut), int(np.sum(~keep))
+
+
 def _clock_from_raw(flight, son: str, p_ant_n: np.ndarray, t0: float, v_n: np.ndarray, ecef, reflected=None):
     """Clock bias (at ``t0``) and drift from the first raw epoch at or after ``t0``.
 
@@ -1905,7 +1926,8 @@ class SonInputs:
         Vehicle names (``father`` None when neither the LOS nor the father start needs it).
     imu : coopnav.estimation.common.ImuData
     fixes, ahrs, truth
-        The son's GNSS fixes, AHRS attitude and ground truth (None when absent).
+        The son's GNSS fixes (without those of epochs with a reflection,
+        :func:`_fixes_without_reflections`), AHRS attitude and ground truth (None when absent).
     env, ecef
         Earth model and ECEF origin of :func:`coopnav.estimation.common.environment`.
     meas : list
@@ -1926,6 +1948,8 @@ class SonInputs:
         Time spent reading the flight and building the streams (``runtime_s`` counts ``build``).
     shadow : ShadowBuild
         The shadow-matching epochs (:func:`build_shadow`).
+    fixes_reflected : int
+        Fixes left out because the C/N0 test took a signal of their epoch for a reflection.
     """
 
     flight: object
@@ -1951,6 +1975,7 @@ class SonInputs:
     load: Stopwatch
     build: Stopwatch
     shadow: ShadowBuild = field(default_factory=lambda: ShadowBuild([], "off"))
+    fixes_reflected: int = 0
 
 
 def son_inputs(flight_dir, config: SonConfig, *, tracks=None) -> SonInputs:
@@ -1978,6 +2003,7 @@ def son_inputs(flight_dir, config: SonConfig, *, tracks=None) -> SonInputs:
         son = _role(flight, "son", config.vehicle)
         imu = cm.load_imu(flight, son)
         fixes = cm.load_gnss_fixes(flight, son) if "gnss0" in flight.vehicle(son).sensors else None
+        fixes, fixes_reflected = _fixes_without_reflections(flight, son, fixes, config.pr)
         ahrs = cm.ahrs_attitude(flight, son)
         truth = cm.load_truth(flight, son)
         env, ecef = cm.environment(flight)
@@ -2110,7 +2136,7 @@ def son_inputs(flight_dir, config: SonConfig, *, tracks=None) -> SonInputs:
         meas = [m for m, k in zip(meas, keep) if k]
         arr = arr[keep] if arr.size else arr
     return SonInputs(flight, son, father, imu, fixes, ahrs, truth, env, ecef, meas, arr, prb, n_mag, los, fbc,
-                     layout, state0, P0, t0, init_info, sw_load, sw_build, shadow)
+                     layout, state0, P0, t0, init_info, sw_load, sw_build, shadow, fixes_reflected)
 
 
 def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonRun:
@@ -2177,6 +2203,7 @@ def run_son(flight_dir, config: SonConfig = SonConfig(), *, tracks=None) -> SonR
         "mag_available": n_mag,
         "fix_used": c("gnss_pos", "used"),
         "fix_measurements": n_pr_fix,
+        "fix_reflected": d.fixes_reflected,
         "shadow": d.shadow.status,
         "shadow_epochs": len(d.shadow.measurements),
         "shadow_used": c("shadow", "used"),
@@ -2596,8 +2623,8 @@ def add_arguments(estimate_parser, compare_parser) -> None:
 
 def _opts(args) -> dict:
     keys = ("config", "configs", "max_pseudoranges", "no_los", "los", "seed", "pixel_sigma", "no_baro", "no_mag",
-            "use_fix", "no_shadow", "nlos_sigma", "nlos_cn0", "init", "engine", "gate_prob", "output_rate", "converge_s",
-            "out")
+            "use_fix", "no_shadow", "nlos_sigma", "nlos_cn0", "init", "engine", "gate_prob", "output_rate",
+            "converge_s", "out")
     return {k: getattr(args, k) for k in keys if hasattr(args, k)}
 
 

@@ -105,7 +105,8 @@ def test_map_aided_weighting_runs_and_is_wired(pair):
     cfg = SonConfig.from_name("ins+los+pr2", los_source="truth", shadow_nlos_sigma_m=15.0)
     d = son_inputs(pair["nlos"], cfg)
     mapped = [m for m in d.meas if isinstance(m, MappedPseudorange)]
-    assert mapped and len(mapped) == len(d.prb.measurements)
+    # every pseudorange from the start on is wrapped (the ones before the start cannot be applied)
+    assert mapped and len(mapped) == sum(m.t >= d.t0 - 1e-9 for m in d.prb.measurements)
     r = run_son(pair["nlos"], cfg)
     assert r.summary["pr_used"] > 0 and math.isfinite(r.summary["pos_rmse_m"])
     off = son_inputs(pair["nlos"], SonConfig.from_name("ins+los+pr2", los_source="truth"))
@@ -157,3 +158,28 @@ def test_with_the_cn0_test_the_son_runs_as_without_reflections(pair):
     off = run_son(pair["nlos"], cfg.replace_flat(pr_nlos_cn0_db=0.0)).summary
     assert off["pr_cn0_test"] == "off" and off["pr_nlos_excluded"] == 0
     assert off["pos_rmse_m"] > 1.3 * on["pos_rmse_m"]
+
+
+def test_fixes_made_of_reflections_are_not_used(pair):
+    """The receiver's own fix is made of the reflected ranges too: a fix of an epoch where the
+    C/N0 test takes a signal for a reflection starts nothing and is not a measurement."""
+    from coopnav.estimation.son import PrConfig, SonConfig, reflected_signals, son_inputs
+
+    fl = pair["nlos"]
+    raw = fl.table("son", "gnss0/raw")
+    flags, _ = reflected_signals(raw, fl.sensor_yaml("son", "gnss0"), PrConfig(), "x")
+    bad = set(np.asarray(raw["t_ns"], dtype=np.int64)[flags].tolist())
+    every = son_inputs(fl, SonConfig.from_name("ins+los+pr2", los_source="truth", use_fix=True, pr_nlos_cn0_db=0.0))
+    d = son_inputs(fl, SonConfig.from_name("ins+los+pr2", los_source="truth", use_fix=True))
+    assert every.fixes_reflected == 0 and d.fixes_reflected > 0
+    assert d.fixes.t_ns.size + d.fixes_reflected == every.fixes.t_ns.size
+    assert not bad & set(d.fixes.t_ns.tolist()) and bad & set(every.fixes.t_ns.tolist())
+    # the fixes the filter is given (--use-fix) are the clean ones: without the test it gets the
+    # reflected ones too (with reflections on 30 % of the hidden satellites that is nearly all)
+    from filters.measurements import GnssPosition
+
+    def used(x):
+        return {round(m.t * 1e9) for m in x.meas if isinstance(m, GnssPosition)}
+
+    assert used(every) & bad
+    assert not used(d) & bad and used(d) <= {round(t * 1e9) for t in d.fixes.t}

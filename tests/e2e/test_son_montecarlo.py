@@ -13,20 +13,37 @@ filter (father broadcast bias, baro, magnetometer, satellite biases, common iono
 before, with them as memory-inflated noise, 59–88 % of the epochs were inside. The seeds are
 none of those the filter was tuned on (4004, 11–13, 201–208, 6101–6120, 6201–6220, 7001–7020,
 9501–9509) nor the acceptance seeds of benchmarks/bench_son.py.
+
+The same seeds with reflections (``nlos_prob`` 0.3 on the son's receiver: a hidden satellite
+tracked through a reflection 30 % of the time) must pass the same criteria: the C/N0 test
+keeps the reflected signals and the fixes made of them out (grand average 2.65, 100 % inside;
+4.44 and 41 % when the start could still take a reflected fix, 28.0 and 0 % without the test).
 """
 
 from __future__ import annotations
 
 import pytest
+import yaml
 
 from coopnav.estimation.son import SonConfig, monte_carlo
+from coopnav.paths import data_path
 
 SEEDS = list(range(6301, 6321))
 
 
+def _canyon_with_reflections(tmp_path, nlos_prob: float):
+    doc = yaml.safe_load(data_path("scenarios", "canyon.yaml").read_text())
+    next(v for v in doc["vehicles"] if v["name"] == "son")["gnss"]["nlos_prob"] = nlos_prob
+    p = tmp_path / "canyon_nlos.yaml"
+    p.write_text(yaml.safe_dump(doc))
+    return p
+
+
 @pytest.mark.slow
-def test_son_position_nees_is_consistent(tmp_path):
-    mc = monte_carlo("canyon", SEEDS, tmp_path, SonConfig.from_name("ins+los+pr2"), t_min=60.0)
+@pytest.mark.parametrize("nlos_prob", [0.0, 0.3], ids=["preset", "reflections"])
+def test_son_position_nees_is_consistent(tmp_path, nlos_prob):
+    scenario = _canyon_with_reflections(tmp_path, nlos_prob) if nlos_prob else "canyon"
+    mc = monte_carlo(scenario, SEEDS, tmp_path, SonConfig.from_name("ins+los+pr2"), t_min=60.0)
     rep = mc.report
     assert rep.n_runs == 20 and rep.dof == 3
     assert mc.t[0] >= 60.0 - 1e-6 and mc.t[-1] > 290.0
@@ -37,3 +54,6 @@ def test_son_position_nees_is_consistent(tmp_path):
     assert rep.values.max() < 1.5 * rep.hi
     for s in mc.summaries:
         assert s["los_used"] > 200 and s["pos_max_m"] < 60.0
+    if nlos_prob:  # the reflections were there and were found
+        assert all(s["pr_nlos_excluded"] > 0 for s in mc.summaries)
+        assert sum(s["fix_reflected"] for s in mc.summaries) > 0
