@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -348,6 +348,13 @@ class GnssFixes:
     lon_deg: np.ndarray
     lever_arm_b: np.ndarray
     num_sv: np.ndarray
+
+    def subset(self, keep: np.ndarray) -> GnssFixes:
+        """The fixes where ``keep`` (K,) bool is true (the lever arm is the receiver's)."""
+        keep = np.asarray(keep, dtype=bool)
+        return replace(self, t_ns=self.t_ns[keep], t=self.t[keep], p_n=self.p_n[keep], v_n=self.v_n[keep],
+                       sigma_p=self.sigma_p[keep], sigma_v=self.sigma_v[keep], lat_deg=self.lat_deg[keep],
+                       lon_deg=self.lon_deg[keep], num_sv=self.num_sv[keep])
 
     def velocity_at_epochs(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Velocity at exactly these stamps: ``(v_n (M, 3) with NaN rows, found (M,) bool)``."""

@@ -11,7 +11,7 @@ range bias per tracked satellite) and these measurements, each χ²-gated with c
 - **Pseudoranges** (:func:`build_pseudoranges`, model :func:`filters.models.pseudorange.
   pseudorange`): tightly coupled, from whichever satellites ``gnss0/raw.csv`` lists at an epoch
   (0…N). ``max_pr = K`` keeps at most K per epoch: for K ≥ 2 the subset with the **smallest
-  horizontal variance** of its weighted geometry (rows ``[u_i, 1]/σ_i`` with a weak prior on
+  position variance** of its weighted geometry (rows ``[u_i, 1]/σ_i`` with a weak prior on
   position and clock, :func:`_best_geometry`), for K = 1 (or ``select="elevation"``) the
   highest elevations (ties by sv id). In a north–south street the visible satellites are the
   high ones and those along the axis; the highest two are often on the *same* side of the
@@ -21,7 +21,10 @@ range bias per tracked satellite) and these measurements, each χ²-gated with c
   transmit time in the ECEF frame of that time; the model applies the Earth-rotation (Sagnac)
   correction (``tests/coopnav/test_estimation_son.py`` checks that the residuals at the true
   position and clock are at the level of the simulator's errors). The **Doppler** of the same
-  satellites (:mod:`filters.models.doppler`) measures the son's velocity along them.
+  satellites (:mod:`filters.models.doppler`) measures the son's velocity along them. A signal
+  whose C/N0 is more than ``nlos_cn0_db`` below the antenna's open-sky profile is taken for a
+  reflection (:func:`reflected_signals`) and not used; neither is the receiver's fix of its
+  epoch (:func:`_fixes_without_reflections`: it is made of that range too).
 - **Son→father LOS** (:func:`build_father_los`, model :func:`filters.models.los.father_los`):
   the camera LOS of a frame against the father's broadcast position *at the frame's exposure
   time*. Broadcasts are referenced by their **validity** time ``valid_t_ns`` (never by their
@@ -65,8 +68,8 @@ multiplied by :func:`memory_inflation` — the correlation-time inflation of
 variance ``N σ_b²`` gives back ``σ_b²``, the variance of a bias. The fast correlated errors
 (multipath, the camera mount) keep that inflation.
 
-Initialisation (:func:`initial_son_state`). From the first GNSS fix if the son has one within
-``fix_wait_s`` of the start; otherwise (the canyon's usual case: its first fix may come
+Initialisation (:func:`initial_son_state`). From the first GNSS fix (without a reflection) if
+the son has one within ``fix_wait_s`` of the start; otherwise (the canyon's usual case: its first fix may come
 minutes later) from the father: at the first frame with a father position, the son's camera is
 at ``p_father − r·d_n`` along the LOS direction ``d_n = C_nb C_bc u_c`` (AHRS attitude), the
 range ``r`` from the height difference with the barometer; the covariance is the linearised
@@ -302,6 +305,10 @@ class PrConfig:
         How the K are chosen (see the module docstring).
     select_prior_pos_m, select_prior_clock_m : float
         The weak prior of the geometry criterion, m.
+    select_axes : {"3d", "horizontal"}
+        What the geometry criterion minimises: the position variance in 3-D (the default: the
+        figure of merit is the 3-D error) or in N, E only (the first design; 1–2 % larger 3-D
+        RMSE on ten canyon flights, docs/son.md).
     bias_states : bool
         The near-constant errors (SISRE, iono and tropo residuals) of every satellite the son
         tracks are Gauss–Markov states of the filter (one per satellite, σ the satellite's
@@ -355,6 +362,7 @@ class PrConfig:
     select: str = "geometry"
     select_prior_pos_m: float = 10.0
     select_prior_clock_m: float = 3.0
+    select_axes: str = "3d"
     bias_states: bool = True
     bias_tau_s: float = 1800.0
     common_atmosphere: bool = True
@@ -377,6 +385,8 @@ class PrConfig:
                              "memory_s"))
         if self.select not in ("geometry", "elevation"):
             raise ValueError(f"select: expected 'geometry' or 'elevation', got {self.select!r}")
+        if self.select_axes not in ("3d", "horizontal"):
+            raise ValueError(f"select_axes: expected '3d' or 'horizontal', got {self.select_axes!r}")
         _check_pos(self, ("select_prior_pos_m", "select_prior_clock_m"))
         if not (math.isfinite(self.min_elevation_deg) and -90.0 <= self.min_elevation_deg < 90.0):
             raise ValueError(f"min_elevation_deg: must be in [-90, 90), got {self.min_elevation_deg!r}")
@@ -970,7 +980,9 @@ class PrBuild:
         ``epoch t_ns → satellite ids`` tracked but taken for reflections by the C/N0 test
         (epochs with none are absent).
     cn0_test : str
-        ``on``, ``off`` (``nlos_cn0_db`` = 0) or ``no C/N0 profile`` (sensor.yaml lacks it).
+        ``on``, ``off`` (``nlos_cn0_db`` = 0, or no pseudoranges asked for: ``max_pr`` 0; the
+        fixes are tested all the same, :func:`_fixes_without_reflections`) or ``no C/N0
+        profile`` (sensor.yaml lacks it).
     reflected : (N,) bool or None
         The C/N0 test's verdict on every row of raw.csv (None when nothing was built).
     """
@@ -988,7 +1000,8 @@ class PrBuild:
 
     @property
     def nlos_excluded(self) -> int:
-        """Tracked signals the C/N0 test took for reflections (above the elevation cut-off)."""
+        """Tracked signals the C/N0 test took for reflections (above the elevation cut-off;
+        the fixes are dropped for a reflection at any elevation, the receiver used it)."""
         return sum(len(v) for v in self.nlos_sv.values())
 
 
@@ -999,24 +1012,25 @@ def _raw_table(flight, vehicle: str):
 
 
 def _best_geometry(rows: list, k: int, el, az, sig, cfg: PrConfig) -> list:
-    """The ``k`` rows whose weighted geometry gives the smallest horizontal variance.
+    """The ``k`` rows whose weighted geometry gives the smallest position variance.
 
     Rows ``[u_i, 1]/σ_i`` (``u_i`` the unit vector to the satellite, in NED; 1 for the clock)
     with a weak prior (``select_prior_pos_m`` on each position axis, ``select_prior_clock_m``
-    on the clock, the filter's typical knowledge): the criterion is the trace of the N, E
-    block of ``(AᵀA + Λ)⁻¹``. Exhaustive over the subsets (a canyon has a handful of
-    satellites); ties keep the elevation order.
+    on the clock, the filter's typical knowledge): the criterion is the trace of the N, E, D
+    block of ``(AᵀA + Λ)⁻¹`` (``select_axes="3d"``) or of its N, E block (``"horizontal"``).
+    Exhaustive over the subsets (a canyon has a handful of satellites); ties keep the
+    elevation order.
     """
     from itertools import combinations
 
     lam = np.diag([cfg.select_prior_pos_m**-2] * 3 + [cfg.select_prior_clock_m**-2])
+    axes = slice(0, 3) if cfg.select_axes == "3d" else slice(0, 2)
     A = {i: np.array([math.cos(el[i]) * math.cos(az[i]), math.cos(el[i]) * math.sin(az[i]), -math.sin(el[i]), 1.0])
          / sig[i] for i in rows}
     best, best_v = None, math.inf
     for sub in combinations(rows, k):
         M = lam + sum(np.outer(A[i], A[i]) for i in sub)
-        C = np.linalg.inv(M)
-        v = C[0, 0] + C[1, 1]
+        v = float(np.trace(np.linalg.inv(M)[axes, axes]))
         if v < best_v - 1e-12:
             best, best_v = list(sub), v
     return best
@@ -1146,15 +1160,20 @@ def reflected_signals(raw: dict, sensor: dict, cfg: PrConfig, where: str) -> tup
     Raises
     ------
     ValueError
-        A profile whose horizon value exceeds its zenith value (naming the file and field).
+        Half a profile, or one whose horizon value exceeds its zenith value (naming the file
+        and field).
     """
     from filters.models.pseudorange import open_sky_cn0
 
     n = len(raw["t_ns"])
     if not cfg.nlos_cn0_db > 0.0:
         return np.zeros(n, bool), "off"
-    if "cn0_zenith_dbhz" not in sensor or "cn0_horizon_dbhz" not in sensor:
+    given = [k for k in ("cn0_zenith_dbhz", "cn0_horizon_dbhz") if k in sensor]
+    if not given:
         return np.zeros(n, bool), "no C/N0 profile"
+    if len(given) == 1:  # half a profile is a mistake in the file, not a receiver without one
+        other = "cn0_horizon_dbhz" if given[0] == "cn0_zenith_dbhz" else "cn0_zenith_dbhz"
+        raise ValueError(f"{where}: field {other!r}: missing ({given[0]} is given; the C/N0 test needs both)")
     cz, ch = float(sensor["cn0_zenith_dbhz"]), float(sensor["cn0_horizon_dbhz"])
     if ch > cz:
         raise ValueError(f"{where}: field 'cn0_horizon_dbhz': {ch} exceeds cn0_zenith_dbhz {cz}")
@@ -1435,22 +1454,29 @@ def _fixes_without_reflections(flight, son: str, fixes, cfg: PrConfig):
     for a reflection (the fix is made of it: metres of excess path in a solution whose
     reported σ knows nothing of them, and a start from it stays over-confident).
 
-    Returns ``(fixes or None, number dropped)``; unchanged when the test is off or impossible.
+    A fix belongs to the raw epoch nearest to it within half a raw period (``raw_rate_hz``):
+    a converted log stamps the two from different messages, not always to the nanosecond.
+
+    Returns ``(fixes or None, number dropped)``; unchanged when the test is off, or impossible
+    (no raw.csv, no C/N0 profile).
     """
     if fixes is None or fixes.t_ns.size == 0 or not cfg.nlos_cn0_db > 0.0:
         return fixes, 0
     if not (flight.root / son / "gnss0" / "raw.csv").is_file():
         return fixes, 0
-    raw = flight.table(son, "gnss0/raw")
-    flags, status = reflected_signals(raw, flight.sensor_yaml(son, "gnss0"), cfg, f"{son}/gnss0/sensor.yaml")
+    raw = _raw_table(flight, son)
+    y = flight.sensor_yaml(son, "gnss0")
+    flags, status = reflected_signals(raw, y, cfg, f"{son}/gnss0/sensor.yaml")
     if status != "on" or not flags.any():
         return fixes, 0
-    keep = ~np.isin(fixes.t_ns, np.unique(np.asarray(raw["t_ns"], dtype=np.int64)[flags]))
+    bad = np.unique(np.asarray(raw["t_ns"], dtype=np.int64)[flags])
+    tol_ns = 0.5e9 / float(y.get("raw_rate_hz", y["rate_hz"]))
+    i = np.searchsorted(bad, fixes.t_ns)  # the flagged epochs just before and at-or-after each fix
+    before, after = bad[np.maximum(i - 1, 0)], bad[np.minimum(i, bad.size - 1)]
+    keep = np.minimum(np.abs(fixes.t_ns - before), np.abs(after - fixes.t_ns)) >= tol_ns
     if keep.all():
         return fixes, 0
-    # every per-epoch array (its first axis is the epoch); the lever arm is per receiver
-    cut = {f.name: getattr(fixes, f.name)[keep] for f in fields(fixes) if f.name != "lever_arm_b"}
-    return replace(fixes, **cut), int(np.sum(~keep))
+    return fixes.subset(keep), int(np.sum(~keep))
 
 
 def _clock_from_raw(flight, son: str, p_ant_n: np.ndarray, t0: float, v_n: np.ndarray, ecef, reflected=None):
@@ -1516,7 +1542,8 @@ def initial_son_state(flight, son: str, imu, ahrs, baro: list, los: LosBuild, cf
         With the clock.
     ecef : filters.models.pseudorange.EcefOrigin
     fixes : GnssFixes, optional
-        Read when not given.
+        Read as they are when not given (:func:`son_inputs` passes them without those of
+        epochs with a reflection, :func:`_fixes_without_reflections`).
     father_bias_cov : ndarray (3, 3), optional
         Covariance of the slow part of the father's broadcast error when it is a state
         (block ``father_bias``; the LOS measurements' ``R_father`` then holds only the fast

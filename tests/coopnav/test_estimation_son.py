@@ -109,6 +109,7 @@ def test_bad_config_name(name):
     (lambda: PrConfig(max_pr=1.5), "max_pseudoranges"),
     (lambda: PrConfig(sisre_m=-1.0), "sisre_m"),
     (lambda: PrConfig(select="random"), "select"),
+    (lambda: PrConfig(select_axes="ne"), "select_axes"),
     (lambda: FatherLosConfig(source="radar"), "los"),
     (lambda: FatherLosConfig(pixel_sigma_px=0.0), "pixel_sigma_px"),
     (lambda: FatherLosConfig(max_interp_gap_s=float("nan")), "max_interp_gap_s"),
@@ -287,6 +288,35 @@ def test_geometry_selection_prefers_cross_street_information(fl):
         return float(np.mean(d))
 
     assert spread(PrConfig(max_pr=2)) > spread(PrConfig(max_pr=2, select="elevation")) + 0.05
+    assert spread(PrConfig(max_pr=2, select_axes="horizontal")) > spread(PrConfig(max_pr=2, select="elevation")) + 0.05
+
+
+def test_geometry_selection_minimises_the_chosen_variance():
+    """Against a brute force written out independently: the 3-D criterion picks the pair with
+    the smallest trace of the N, E, D covariance, the horizontal one that of N, E; on a
+    geometry where the two differ (a low pair best for N, E, a high one for D)."""
+    from itertools import combinations
+
+    from coopnav.estimation.son import _best_geometry
+
+    el = np.radians([80.0, 20.0, 25.0, 60.0])
+    az = np.radians([0.0, 90.0, 270.0, 180.0])
+    sig = np.array([1.0, 1.0, 1.0, 1.0])
+    rows = [0, 1, 2, 3]
+
+    def cov(sub, cfg):
+        A = np.array([[np.cos(el[i]) * np.cos(az[i]), np.cos(el[i]) * np.sin(az[i]), -np.sin(el[i]), 1.0] / sig[i]
+                      for i in sub])
+        lam = np.diag([cfg.select_prior_pos_m**-2] * 3 + [cfg.select_prior_clock_m**-2])
+        return np.linalg.inv(A.T @ A + lam)
+
+    picks = {}
+    for axes, n in (("3d", 3), ("horizontal", 2)):
+        cfg = PrConfig(max_pr=2, select_axes=axes)
+        want = min(combinations(rows, 2), key=lambda sub: np.trace(cov(sub, cfg)[:n, :n]))
+        picks[axes] = _best_geometry(rows, 2, el, az, sig, cfg)
+        assert picks[axes] == list(want)
+    assert picks["3d"] != picks["horizontal"]
 
 
 def test_no_raw_file_is_an_error(tmp_path, canyon):

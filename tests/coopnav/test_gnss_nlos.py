@@ -183,3 +183,32 @@ def test_fixes_made_of_reflections_are_not_used(pair):
 
     assert used(every) & bad
     assert not used(d) & bad and used(d) <= {round(t * 1e9) for t in d.fixes.t}
+
+
+def test_fixes_stamped_a_few_ms_off_their_raw_epoch_are_still_matched(pair):
+    """A converted log stamps the fix and the raw epoch from different messages: the fix of an
+    epoch with a reflection is dropped when it is within half a raw period of it."""
+    from dataclasses import replace
+
+    from coopnav.estimation.son import PrConfig, SonConfig, _fixes_without_reflections, son_inputs
+
+    fl = pair["nlos"]
+    every = son_inputs(fl, SonConfig.from_name("ins+los+pr2", los_source="truth", pr_nlos_cn0_db=0.0)).fixes
+    _, exact = _fixes_without_reflections(fl, "son", every, PrConfig())
+    assert exact > 0
+    for shift_ns in (-3_000_000, 3_000_000, 400_000_000):
+        moved = replace(every, t_ns=every.t_ns + shift_ns)
+        kept, dropped = _fixes_without_reflections(fl, "son", moved, PrConfig())
+        assert dropped == exact and kept.t_ns.size == every.t_ns.size - exact
+    far = replace(every, t_ns=every.t_ns + 10_000_000_000 * 1000)  # nowhere near any raw epoch
+    assert _fixes_without_reflections(fl, "son", far, PrConfig())[1] == 0
+
+
+@pytest.mark.parametrize("given", ["cn0_zenith_dbhz", "cn0_horizon_dbhz"])
+def test_half_a_cn0_profile_is_an_error_naming_the_missing_field(pair, given):
+    from coopnav.estimation.son import PrConfig, reflected_signals
+
+    raw = pair["nlos"].table("son", "gnss0/raw")
+    other = ({"cn0_zenith_dbhz", "cn0_horizon_dbhz"} - {given}).pop()
+    with pytest.raises(ValueError, match=f"son/gnss0/sensor.yaml: field '{other}': missing"):
+        reflected_signals(raw, {given: 45.0}, PrConfig(), "son/gnss0/sensor.yaml")

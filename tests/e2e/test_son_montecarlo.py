@@ -1,4 +1,4 @@
-"""Monte Carlo consistency of the father/son EKF (slow: 20 five-minute canyon flights, ~3 min).
+"""Monte Carlo consistency of the father/son EKF (slow: twice 20 five-minute canyon flights, ~2 min each).
 
 ``ins+los+pr2`` with the default start (father + LOS + baro, the canyon's usual case) over 20
 seeded flights, position NEES (3 dof) at 1-s epochs after the 60-s convergence time.
@@ -7,7 +7,7 @@ Asserted: the chief's criterion — the 20-run average NEES inside the 95 % χ²
 90 % of the epochs —, the grand average NEES within the band's range (neither over- nor
 under-confident on average), no epoch whose average exceeds 1.5 × the band's upper bound, and
 every run bounded and using its LOS. On these seeds the filter reaches 100 % of the epochs
-inside [2.02, 4.16] (grand average 2.6, max 3.5; 2.5 and 3.0 without shadow matching) and
+inside [2.02, 4.16] (grand average 2.7, max 3.2; 2.5 and 3.0 without shadow matching) and
 99.6 % on the tuning set 7001–7020 (docs/son.md). The near-constant errors are states of the
 filter (father broadcast bias, baro, magnetometer, satellite biases, common iono/tropo):
 before, with them as memory-inflated noise, 59–88 % of the epochs were inside. The seeds are
@@ -16,8 +16,9 @@ none of those the filter was tuned on (4004, 11–13, 201–208, 6101–6120, 62
 
 The same seeds with reflections (``nlos_prob`` 0.3 on the son's receiver: a hidden satellite
 tracked through a reflection 30 % of the time) must pass the same criteria: the C/N0 test
-keeps the reflected signals and the fixes made of them out (grand average 2.65, 100 % inside;
-4.44 and 41 % when the start could still take a reflected fix, 28.0 and 0 % without the test).
+keeps the reflected signals and the fixes made of them out (grand average 2.7, 100 % inside,
+max 3.3; 4.44 and 41 % when the start could still take a reflected fix, 28.0 and 0 % without
+the test).
 """
 
 from __future__ import annotations

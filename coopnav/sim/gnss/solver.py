@@ -272,8 +272,8 @@ def solve_single_point(raw: RawObservations, params: SolverParams | None = None,
         if np.all(np.abs(dx[ok]) < _CONVERGED_M):
             break
     # a receiver reports no fix it cannot vouch for: one that did not converge (and, below, one
-    # off the earth's surface: reflected signals in a street can pull a four-satellite solution
-    # kilometres away)
+    # off the earth's surface or with an implausible velocity: reflected signals in a street can
+    # pull a four-satellite solution kilometres away, or to hundreds of m/s)
     ok &= np.all(np.isfinite(x), axis=1) & (np.abs(dx).max(axis=1) < 1.0)
 
     # Final geometry, residuals and covariance at the solution.
