@@ -65,6 +65,7 @@ def print_table(d: dict, title: str | None = None) -> None:
 
 # ----------------------------------------------------------------------------------- commands
 def cmd_simulate(args) -> int:
+    from .sim.scenario import parse_set_options
     from .sim.simulate import simulate_flight
 
     summary = simulate_flight(
@@ -76,6 +77,7 @@ def cmd_simulate(args) -> int:
         images=not args.no_images,
         progress=not args.quiet,
         overwrite=args.force,
+        overrides=parse_set_options(args.overrides) or None,
     )
     if args.json:
         emit_json(summary)
@@ -168,6 +170,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     s.add_argument("--duration", type=float, default=None, help="flight duration, s (default: the scenario's)")
     s.add_argument("--camera-rate", type=float, default=None, help="camera frame rate, Hz")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="override a scenario value: link.KEY=VALUE or VEHICLE.SECTION.KEY=VALUE, SECTION one of "
+                        "gnss, imu, mag, baro, ahrs (e.g. --set son.gnss.nlos_prob=0.3; repeatable)")
     s.add_argument("--no-images", action="store_true", help="write cam0/data.csv and labels but no PNG frames")
     s.add_argument("--force", action="store_true", help="overwrite an existing flight folder")
     s.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -2292,9 +2292,10 @@ def monte_carlo(preset: str, seeds, workdir, config: SonConfig | None = None, *,
     """Position NEES of the son filter over simulated flights, one per seed.
 
     Each seed simulates a geometry-only flight of ``preset`` (with ``overrides``, e.g. the link
-    options) into ``workdir`` (deleted after its run unless ``keep``), runs ``config`` with the
-    LOS noise and the aligned-start seeds = the flight seed, and samples the position error and
-    covariance every ``epoch_dt`` from ``t_min``.
+    options or ``{"vehicles": {"son": {"gnss": {"nlos_prob": 0.3}}}}``,
+    :func:`coopnav.sim.scenario.load_scenario`) into ``workdir`` (deleted after its run unless
+    ``keep``), runs ``config`` with the LOS noise and the aligned-start seeds = the flight seed,
+    and samples the position error and covariance every ``epoch_dt`` from ``t_min``.
 
     Returns
     -------

@@ -8,6 +8,7 @@ This module parses it into frozen dataclasses, validating every value: a bad one
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -82,6 +83,9 @@ class Scenario:
     relative: tuple[tuple[str, str], ...]
     camera_scene: Section
     canyon: Section
+    #: the scenario document as simulated (the file with the overrides merged in), recorded in
+    #: flight.yaml so that a flight can be re-simulated (the gnss-ins twin) wherever it is moved
+    document: dict | None = None
 
     def vehicle(self, name: str) -> VehicleSpec:
         """The vehicle called ``name``."""
@@ -215,11 +219,44 @@ def load_scenario(
     duration_s, camera_rate_hz : float, optional
         Overrides from the command line.
     overrides : dict, optional
-        ``{"link": {...}}`` overrides merged into the link section (used by campaigns and
-        the data-link robustness study).
+        ``{"link": {key: value}, "vehicles": {name: {section: {key: value}}}}``, merged into the
+        file's ``link`` section and into a vehicle's ``gnss``, ``imu``, ``mag``, ``baro`` or
+        ``ahrs`` section (:data:`OVERRIDABLE`; ``coopnav simulate --set``, campaigns, the
+        data-link and reflection studies). The values are checked as the file's would be.
+
+    Raises
+    ------
+    ConfigError
+        A bad file or value (file, line and key; a bad overridden value also lists the
+        overrides), or overrides naming a vehicle or section the scenario does not have.
     """
+    try:
+        return _load_scenario(name_or_path, duration_s, camera_rate_hz, overrides)
+    except ConfigError as exc:
+        if not overrides or ": overrides" in str(exc):
+            raise
+        raise ConfigError(f"{exc} (with the overrides {describe_overrides(overrides)})") from None
+
+
+def describe_overrides(overrides: dict | None) -> str:
+    """``overrides`` as the ``--set`` items that give them (for messages)."""
+    try:
+        items = [f"link.{k}={v!r}" for k, v in (overrides.get("link") or {}).items()]
+        for name, secs in (overrides.get("vehicles") or {}).items():
+            items += [f"{name}.{sec}.{k}={v!r}" for sec, kv in secs.items() for k, v in kv.items()]
+    except (AttributeError, TypeError):  # not of the documented shape: as it is
+        return repr(overrides)
+    return ", ".join(items)
+
+
+def _load_scenario(
+    name_or_path: str | Path,
+    duration_s: float | None,
+    camera_rate_hz: float | None,
+    overrides: dict | None,
+) -> Scenario:
     path = resolve_scenario(name_or_path)
-    root = load_yaml_section(path)
+    root = _with_overrides(load_yaml_section(path), overrides)
     root.check_keys(_TOP_KEYS)
     name = root.str("name")
     dur = root.float("duration_s", positive=True, max=7200.0)
@@ -280,13 +317,8 @@ def load_scenario(
                 raise vs.error("targets", f"no other vehicle named {t!r}")
         if v.targets and v.camera is None:
             raise vs.error("targets", "a vehicle with targets needs a cam0 sensor")
-    link_sec = root.section("link", {})
-    raw_link = dict(link_sec.raw())
-    link_over = dict((overrides or {}).get("link", {}))
-    raw_link.update(link_over)
-    link = _dataclass_from(
-        LinkParams, Section(raw_link, link_sec.path, link_sec.source, link_sec.line, link_sec._marks)
-    )
+    link_over = dict((overrides or {}).get("link") or {})
+    link = _dataclass_from(LinkParams, root.section("link", {}))
     # Relative-positioning pairs: explicit, or every tracker → target pair with GNSS on both.
     if "relative" in root:
         rel = []
@@ -314,4 +346,80 @@ def load_scenario(
         relative=tuple(rel),
         camera_scene=root.section("camera_scene", {}),
         canyon=root.section("canyon", {}),
+        document=copy.deepcopy(root.raw()),
     )
+
+
+#: the sections of a vehicle that overrides may change (``load_scenario(overrides=...)``)
+OVERRIDABLE = ("gnss", "imu", "mag", "baro", "ahrs")
+
+
+def _with_overrides(root: Section, overrides: dict | None) -> Section:
+    """``root`` with ``overrides`` merged into its document (a copy; line marks kept, so an
+    error on a file value still names its line; an overridden key names its section's)."""
+    if not overrides:
+        return root
+    where = f"{root.source}: overrides"
+    if not isinstance(overrides, dict) or set(overrides) - {"link", "vehicles"}:
+        bad = sorted(set(overrides) - {"link", "vehicles"}) if isinstance(overrides, dict) else overrides
+        raise ConfigError(f"{where}: expected the sections 'link' and/or 'vehicles', got {bad!r}")
+    doc = copy.deepcopy(root.raw())
+    link = overrides.get("link") or {}
+    if not isinstance(link, dict):
+        raise ConfigError(f"{where}: link: expected a mapping of key: value, got {link!r}")
+    if link:
+        if doc.get("link") is not None and not isinstance(doc["link"], dict):
+            raise root.error("link", "expected a mapping")
+        doc["link"] = {**(doc.get("link") or {}), **link}
+    vehicles = overrides.get("vehicles") or {}
+    if not isinstance(vehicles, dict):
+        raise ConfigError(f"{where}: vehicles: expected {{name: {{section: {{key: value}}}}}}, got {vehicles!r}")
+    items = doc.get("vehicles") if isinstance(doc.get("vehicles"), list) else []
+    names = [v.get("name") for v in items if isinstance(v, dict)]
+    for name, secs in vehicles.items():
+        if name not in names:
+            raise ConfigError(f"{where}: vehicles.{name}: no such vehicle "
+                              f"(the scenario has {', '.join(map(str, names))})")
+        if not isinstance(secs, dict):
+            raise ConfigError(f"{where}: vehicles.{name}: expected {{section: {{key: value}}}}, got {secs!r}")
+        v = items[names.index(name)]
+        for sec, kv in secs.items():
+            if sec not in OVERRIDABLE:
+                raise ConfigError(f"{where}: vehicles.{name}.{sec}: not a section overrides may change "
+                                  f"({', '.join(OVERRIDABLE)})")
+            if not isinstance(kv, dict):
+                raise ConfigError(f"{where}: vehicles.{name}.{sec}: expected a mapping of key: value, got {kv!r}")
+            if v.get(sec) is not None and not isinstance(v[sec], dict):
+                raise ConfigError(f"{where}: vehicles.{name}.{sec}: the file's section is not a mapping")
+            v[sec] = {**(v.get(sec) or {}), **kv}
+    return Section(doc, root.path, root.source, root.line, root._marks)
+
+
+def parse_set_options(items) -> dict:
+    """``--set`` items (``link.KEY=VALUE``, ``VEHICLE.SECTION.KEY=VALUE``) → ``overrides``.
+
+    Values are YAML scalars or lists (``0.3``, ``true``, ``[0, 0, -0.1]``).
+
+    Raises
+    ------
+    ConfigError
+        An item not of that form (naming it).
+    """
+    import yaml
+
+    out: dict = {}
+    for item in items or ():
+        key, eq, text = str(item).partition("=")
+        parts = key.strip().split(".")
+        if not eq or not all(parts) or not (len(parts) == 2 and parts[0] == "link" or len(parts) == 3):
+            raise ConfigError(f"--set {item!r}: expected link.KEY=VALUE or VEHICLE.SECTION.KEY=VALUE "
+                              f"(SECTION one of {', '.join(OVERRIDABLE)})")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ConfigError(f"--set {item!r}: the value is not a YAML scalar or list") from None
+        if len(parts) == 2:
+            out.setdefault("link", {})[parts[1]] = value
+        else:
+            out.setdefault("vehicles", {}).setdefault(parts[0], {}).setdefault(parts[1], {})[parts[2]] = value
+    return out

@@ -31,6 +31,7 @@ from filters import so3
 from vision.camera import PinholeCamera
 
 from .. import __version__
+from ..config import ConfigError
 from ..geodesy import (
     C_LIGHT,
     OMEGA_IE,
@@ -47,7 +48,7 @@ from ..io.flight import FlightMeta, GeneratorMeta, GpsTime, LinkMeta, RelativeMe
 from . import gnss as G
 from .gnss.observables import code_noise_sigma
 from .motion import VehicleMotion, build_trajectories
-from .scenario import Scenario, VehicleSpec, load_scenario
+from .scenario import Scenario, VehicleSpec, describe_overrides, load_scenario
 from .sensors import (
     camera_times,
     mount_misalignment,
@@ -539,17 +540,6 @@ def _gnss(w: FlightWriter, ctx: SimContext, rng: np.random.Generator, rng_link: 
     return info
 
 
-def _scenario_doc(source: str) -> dict | None:
-    """The scenario file's YAML document (None if it cannot be read back)."""
-    import yaml
-
-    try:
-        doc = yaml.safe_load(Path(source).read_text())
-    except (OSError, yaml.YAMLError):
-        return None
-    return doc if isinstance(doc, dict) else None
-
-
 def _geometric_label(
     camera: PinholeCamera, C_cn: np.ndarray, p_cam: np.ndarray, p_tgt: np.ndarray, span_m: float
 ) -> dict:
@@ -743,7 +733,9 @@ def simulate_flight(
     overwrite : bool
         Replace an existing ``out``.
     overrides : dict, optional
-        Scenario overrides (e.g. ``{"link": {"drop_prob": 0.3}}``).
+        Scenario overrides (e.g. ``{"link": {"drop_prob": 0.3}}``,
+        ``{"vehicles": {"son": {"gnss": {"nlos_prob": 0.3}}}}``;
+        :func:`coopnav.sim.scenario.load_scenario`).
 
     Returns
     -------
@@ -771,7 +763,12 @@ def simulate_flight(
     # Every section that is only read late is checked now, before anything is written.
     for v in sc.vehicles:
         if "gnss0" in v.sensors:
-            receiver_config(sc, v)
+            try:
+                receiver_config(sc, v)
+            except ValueError as exc:  # ConfigError, or a receiver model's own check
+                if not overrides:
+                    raise
+                raise ConfigError(f"{exc} (with the overrides {describe_overrides(overrides)})") from None
     sc.gnss.check_keys({"rate_hz", "almanac"})
     _city_map_params(sc)
     if images:
@@ -810,9 +807,10 @@ def simulate_flight(
             images=bool(images),
             truth={
                 "scenario_file": Path(sc.source).name,
-                # the scenario as simulated, so that a flight from a scenario file outside the
-                # presets can be re-simulated (the gnss-ins twin) wherever the flight is moved
-                "scenario_doc": _scenario_doc(sc.source),
+                # the scenario as simulated (with its overrides), so that a flight from a
+                # scenario file outside the presets can be re-simulated (the gnss-ins twin)
+                # wherever the flight is moved
+                "scenario_doc": sc.document,
                 "turns": {
                     v.name: (ctx.motions[v.name].turns.count if ctx.motions[v.name].turns else 0) for v in sc.vehicles
                 },

@@ -68,9 +68,24 @@ def test_simulate_force_replaces_an_existing_flight(tmp_path, capsys):
     assert "seed: 2\n" in (d / "flight.yaml").read_text()
 
 
+def test_simulate_set_overrides_a_scenario_value_and_the_flight_records_it(tmp_path, capsys):
+    import yaml
+
+    d = tmp_path / "f"
+    rc, _, _ = run(capsys, "simulate", "--preset", "canyon", "--out", d, "--duration", 10, "--no-images", "--quiet",
+                   "--set", "son.gnss.nlos_prob=0.3", "--set", "link.drop_prob=0.2")
+    assert rc == 0
+    truth = yaml.safe_load((d / "flight.yaml").read_text())["truth"]
+    son = next(v for v in truth["scenario_doc"]["vehicles"] if v["name"] == "son")
+    assert son["gnss"]["nlos_prob"] == 0.3 and truth["link"]["drop_prob"] == 0.2
+
+
 @pytest.mark.parametrize(
     "args, names",
     [
+        (("--preset", "canyon", "--set", "son.gnss.nlos_prob=2"), ("nlos_prob", "son.gnss.nlos_prob=2")),
+        (("--preset", "canyon", "--set", "son.gnss"), ("--set", "son.gnss")),
+        (("--preset", "canyon", "--set", "nobody.gnss.nlos_prob=0.1"), ("nobody", "no such vehicle")),
         (("--preset", "no_such_preset"), ("no_such_preset", "preset")),
         (("--preset", "canyon", "--seed", "-1"), ("--seed",)),
         (("--preset", "canyon", "--duration", "-5"), ("--duration",)),
@@ -78,7 +93,8 @@ def test_simulate_force_replaces_an_existing_flight(tmp_path, capsys):
         (("--preset", "canyon", "--camera-rate", "0"), ("--camera-rate",)),
         (("--preset", "canyon", "--duration", "5"), ("--duration",)),
     ],
-    ids=["unknown preset", "negative seed", "negative duration", "nan duration", "zero camera rate", "too short"],
+    ids=["bad --set value", "bad --set item", "--set unknown vehicle",
+         "unknown preset", "negative seed", "negative duration", "nan duration", "zero camera rate", "too short"],
 )
 def test_simulate_bad_arguments_exit_1_naming_the_parameter(args, names, tmp_path, capsys):
     out_dir = tmp_path / "f"

@@ -4,28 +4,16 @@ walls hide, tracked through a reflection off the opposite wall with a longer pat
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from coopnav.io import Flight
-from coopnav.paths import data_path
 from coopnav.sim.gnss.masks import CanyonMask
 from coopnav.sim.gnss.observables import ReceiverErrorParams
 from coopnav.sim.simulate import simulate_flight
 
 SEED, DURATION = 8671, 120.0
-
-
-def _canyon_with(tmp_path, **gnss) -> Path:
-    doc = yaml.safe_load(data_path("scenarios", "canyon.yaml").read_text())
-    son = next(v for v in doc["vehicles"] if v["name"] == "son")
-    son["gnss"].update(gnss)
-    p = tmp_path / f"canyon_{'_'.join(f'{k}{v}' for k, v in gnss.items())}.yaml"
-    p.write_text(yaml.safe_dump(doc))
-    return p
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +22,8 @@ def pair(tmp_path_factory):
     out = {}
     for tag, gnss in (("direct", {}), ("nlos", {"nlos_prob": 0.3})):
         d = tmp / tag
-        simulate_flight(_canyon_with(tmp, **gnss), d, seed=SEED, duration_s=DURATION, images=False,
-                        progress=False, overwrite=True)
+        simulate_flight("canyon", d, seed=SEED, duration_s=DURATION, images=False, progress=False, overwrite=True,
+                        overrides={"vehicles": {"son": {"gnss": gnss}}} if gnss else None)
         out[tag] = Flight.open(d)
     return out
 

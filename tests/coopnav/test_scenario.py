@@ -75,6 +75,48 @@ def test_command_line_overrides():
         load_scenario("ft1", overrides={"link": {"drop_prob": 2.0}})
 
 
+def test_vehicle_section_overrides_merge_into_the_file_and_the_recorded_document():
+    base = load_scenario("canyon")
+    over = {"vehicles": {"son": {"gnss": {"nlos_prob": 0.3}, "baro": {"bias_sigma_m": 0.05}}},
+            "link": {"latency_s": 0.3}}
+    sc = load_scenario("canyon", overrides=over)
+    son, son0 = sc.vehicle("son"), base.vehicle("son")
+    assert son.gnss.raw() == {**son0.gnss.raw(), "nlos_prob": 0.3}  # the file's other keys stay
+    assert son.baro.bias_sigma_m == 0.05 and son.baro.noise_m == son0.baro.noise_m
+    assert sc.link.latency_s == 0.3 and sc.link.drop_prob == base.link.drop_prob
+    assert sc.vehicle("father").gnss.raw() == base.vehicle("father").gnss.raw()
+    doc = next(v for v in sc.document["vehicles"] if v["name"] == "son")
+    assert doc["gnss"]["nlos_prob"] == 0.3 and sc.document["link"]["latency_s"] == 0.3
+    assert "nlos_prob" not in next(v for v in base.document["vehicles"] if v["name"] == "son")["gnss"]
+
+
+@pytest.mark.parametrize(("over", "pattern"), [
+    ({"vehicles": {"nobody": {"gnss": {}}}}, r"canyon.yaml: overrides: vehicles.nobody: no such vehicle .*son, father"),
+    ({"vehicles": {"son": {"motion": {"speed": 1}}}}, r"overrides: vehicles.son.motion: not a section .*gnss"),
+    ({"vehicles": {"son": {"gnss": 0.3}}}, r"overrides: vehicles.son.gnss: expected a mapping"),
+    ({"weather": {}}, r"overrides: expected the sections 'link' and/or 'vehicles', got \['weather'\]"),
+    ({"vehicles": {"son": {"baro": {"bias": 1.0}}}},
+     r"canyon.yaml:\d+: vehicles\[0\].baro.bias: unknown key .*\(with the overrides son.baro.bias=1.0\)"),
+    ({"vehicles": {"son": {"imu": {"rate_hz": -1.0}}}}, r"vehicles\[0\].imu.rate_hz: .*with the overrides"),
+], ids=["vehicle", "section", "not a mapping", "top section", "unknown key", "bad value"])
+def test_bad_overrides_name_what_is_wrong(over, pattern):
+    with pytest.raises(ConfigError, match=pattern):
+        load_scenario("canyon", overrides=over)
+
+
+def test_set_options_become_overrides():
+    from coopnav.sim.scenario import parse_set_options
+
+    assert parse_set_options(["son.gnss.nlos_prob=0.3", "link.drop_prob=0.3", "son.gnss.mask=canyon",
+                              "son.imu.gyro_bias_sigma=[0, 0]"]) == {
+        "vehicles": {"son": {"gnss": {"nlos_prob": 0.3, "mask": "canyon"}, "imu": {"gyro_bias_sigma": [0, 0]}}},
+        "link": {"drop_prob": 0.3}}
+    assert parse_set_options([]) == {}
+    for bad in ("son.gnss=1", "nlos_prob=0.3", "a.b.c.d=1", "son.gnss.nlos_prob", "son..x=1", "son.gnss.k=[1"):
+        with pytest.raises(ConfigError, match="--set"):
+            parse_set_options([bad])
+
+
 def test_a_scenario_file_path_loads(tmp_path):
     p = tmp_path / "mine.yaml"
     p.write_text(FT1.replace("name: ft1", "name: mine"), encoding="utf-8")

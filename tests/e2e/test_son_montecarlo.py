@@ -24,27 +24,17 @@ the test).
 from __future__ import annotations
 
 import pytest
-import yaml
 
 from coopnav.estimation.son import SonConfig, monte_carlo
-from coopnav.paths import data_path
 
 SEEDS = list(range(6301, 6321))
-
-
-def _canyon_with_reflections(tmp_path, nlos_prob: float):
-    doc = yaml.safe_load(data_path("scenarios", "canyon.yaml").read_text())
-    next(v for v in doc["vehicles"] if v["name"] == "son")["gnss"]["nlos_prob"] = nlos_prob
-    p = tmp_path / "canyon_nlos.yaml"
-    p.write_text(yaml.safe_dump(doc))
-    return p
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("nlos_prob", [0.0, 0.3], ids=["preset", "reflections"])
 def test_son_position_nees_is_consistent(tmp_path, nlos_prob):
-    scenario = _canyon_with_reflections(tmp_path, nlos_prob) if nlos_prob else "canyon"
-    mc = monte_carlo(scenario, SEEDS, tmp_path, SonConfig.from_name("ins+los+pr2"), t_min=60.0)
+    over = {"vehicles": {"son": {"gnss": {"nlos_prob": nlos_prob}}}} if nlos_prob else None
+    mc = monte_carlo("canyon", SEEDS, tmp_path, SonConfig.from_name("ins+los+pr2"), t_min=60.0, overrides=over)
     rep = mc.report
     assert rep.n_runs == 20 and rep.dof == 3
     assert mc.t[0] >= 60.0 - 1e-6 and mc.t[-1] > 290.0
