@@ -89,6 +89,9 @@ class CampaignSpec:
         Flight duration override, s.
     images : bool
         Render frames and track (else LOS from the labels).
+    overrides : tuple of str
+        Scenario values as ``--set`` items (``son.gnss.nlos_prob=0.3``, ``link.drop_prob=0.3``;
+        :func:`coopnav.sim.scenario.parse_set_options`), in order (a later one wins).
     """
 
     preset: str
@@ -98,6 +101,7 @@ class CampaignSpec:
     seed0: int
     duration_s: float | None
     images: bool
+    overrides: tuple[str, ...] = ()
 
     def key(self) -> str:
         """SHA-256 of the spec, the result format and the code digest."""
@@ -131,6 +135,18 @@ def _check_spec(spec: CampaignSpec, runs: int) -> None:
                          f"got {spec.config!r}")
     if spec.duration_s is not None and not (math.isfinite(spec.duration_s) and spec.duration_s > 0):
         raise ValueError(f"--duration: must be > 0 s, got {spec.duration_s!r}")
+    if spec.overrides:  # a bad value fails now, not in every worker
+        from coopnav.sim.scenario import describe_overrides, load_scenario, parse_set_options
+        from coopnav.sim.simulate import receiver_config
+
+        over = parse_set_options(spec.overrides)
+        sc = load_scenario(spec.preset, overrides=over)
+        for v in sc.vehicles:
+            if "gnss0" in v.sensors:
+                try:
+                    receiver_config(sc, v)
+                except ValueError as exc:
+                    raise ValueError(f"{exc} (with the overrides {describe_overrides(over)})") from None
 
 
 # ------------------------------------------------------------------------------ one run
@@ -164,15 +180,16 @@ def run_one(spec: Mapping, seed: int, key: str) -> dict:
 
     from coopnav.io import Flight
     from coopnav.pipeline.run import _run_estimation, jsonable
+    from coopnav.sim.scenario import parse_set_options
     from coopnav.sim.simulate import simulate_flight
 
     t0 = time.perf_counter()
-    sp = CampaignSpec(**spec)
+    sp = CampaignSpec(**{**spec, "overrides": tuple(spec.get("overrides") or ())})
     tmp = Path(tempfile.mkdtemp(prefix=f"coopnav-mc-{seed}-"))
     try:
         out = tmp / "flight"
         simulate_flight(sp.preset, out, seed=int(seed), duration_s=sp.duration_s, images=sp.images, progress=False,
-                        overwrite=True)
+                        overwrite=True, overrides=parse_set_options(sp.overrides) or None)
         if sp.images:
             from coopnav.pipeline.track import run_tracker
 
@@ -261,7 +278,9 @@ def aggregate(case: str, results: Sequence[Mapping], converge_s: float | None = 
 # ------------------------------------------------------------------------------ campaign
 def _campaign_dir(spec: CampaignSpec) -> Path:
     stem = Path(str(spec.preset)).stem
-    return Path("results") / "montecarlo" / f"{stem}-{spec.case}-{spec.method}-{spec.config}"
+    # campaigns with other scenario values do not share a folder
+    tag = f"-set{hashlib.sha256(json.dumps(spec.overrides).encode()).hexdigest()[:8]}" if spec.overrides else ""
+    return Path("results") / "montecarlo" / f"{stem}{tag}-{spec.case}-{spec.method}-{spec.config}"
 
 
 def _read_result(path: Path, key: str) -> dict | None:
@@ -297,7 +316,8 @@ def _client(workers: int, scheduler: str | None):
 def run_campaign(preset: str, runs: int, out: str | Path | None = None, *, case: str | None = None,
                  method: str = "ekf", config: str | None = None, seed0: int | None = None,
                  duration_s: float | None = None, images: bool = False, workers: int = 2,
-                 scheduler: str | None = None, force: bool = False, progress: bool = True) -> dict:
+                 scheduler: str | None = None, force: bool = False, progress: bool = True,
+                 overrides=()) -> dict:
     """Run (or resume) a Monte Carlo campaign.
 
     Parameters
@@ -328,6 +348,8 @@ def run_campaign(preset: str, runs: int, out: str | Path | None = None, *, case:
         Discard the finished runs of the folder (and a manifest with other parameters).
     progress : bool
         tqdm bar on stderr.
+    overrides : sequence of str
+        Scenario values, ``--set`` items (``son.gnss.nlos_prob=0.3``), applied to every run.
 
     Returns
     -------
@@ -349,7 +371,8 @@ def run_campaign(preset: str, runs: int, out: str | Path | None = None, *, case:
     case = case or default_case(preset)
     spec = CampaignSpec(preset=str(preset), case=case, method=method, config=config or DEFAULT_CONFIG[case],
                         seed0=int(DEFAULT_SEED0 if seed0 is None else seed0),
-                        duration_s=None if duration_s is None else float(duration_s), images=bool(images))
+                        duration_s=None if duration_s is None else float(duration_s), images=bool(images),
+                        overrides=tuple(str(o) for o in overrides or ()))
     _check_spec(spec, runs)
     folder = Path(out) if out is not None else _campaign_dir(spec)
     runs_dir = folder / "runs"

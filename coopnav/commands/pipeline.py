@@ -118,7 +118,8 @@ def cmd_montecarlo(args) -> int:
 
     res = run_campaign(args.preset, args.runs, args.out, case=args.case, method=args.method, config=args.config,
                        seed0=args.seed0, duration_s=args.duration, images=args.images, workers=args.workers,
-                       scheduler=args.scheduler, force=args.force, progress=not (args.quiet or args.json))
+                       scheduler=args.scheduler, force=args.force, progress=not (args.quiet or args.json),
+                       overrides=args.overrides)
     if args.json:
         emit_json(res)
     else:
@@ -173,6 +174,8 @@ def register(subparsers) -> None:
                    help="configuration (default los-cdgps for the chief, ins+los+pr2 for the son)")
     s.add_argument("--duration", type=float, default=None, help="flight duration, s (default: the preset's)")
     s.add_argument("--seed0", type=int, default=None, help="first seed (default 10000)")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="a scenario value for every run, as for simulate (e.g. --set son.gnss.nlos_prob=0.3)")
     s.add_argument("--images", action="store_true",
                    help="render frames and run the vision front-end (default: no images, LOS from the labels "
                         "+ pixel noise, ~10x faster)")

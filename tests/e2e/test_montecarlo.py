@@ -129,12 +129,28 @@ def test_campaign_folder_of_other_parameters_is_refused(tmp_path):
 @pytest.mark.parametrize("kw, match", [
     ({"runs": 0}, "--runs"), ({"method": "ukf"}, "--method"), ({"config": "ins+pr2"}, "--config"),
     ({"duration_s": -1.0}, "--duration"), ({"workers": 0}, "--workers"),
+    ({"overrides": ["chief.gnss"]}, "--set 'chief.gnss'"),
+    ({"overrides": ["nobody.gnss.nlos_prob=0.1"]}, "vehicles.nobody: no such vehicle"),
+    ({"overrides": ["chief.gnss.nlos_prob=2"]}, r"nlos_prob.*with the overrides chief.gnss.nlos_prob=2"),
 ])
 def test_bad_parameters(tmp_path, kw, match):
     args = {"runs": 1, **kw}
     runs = args.pop("runs")
     with pytest.raises(ValueError, match=match):
         run_campaign("ft1", runs, tmp_path / "x", progress=False, **args)
+
+
+def test_campaign_with_scenario_overrides_has_its_own_folder_and_applies_them(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the default folders are under results/
+    kw = dict(duration_s=DURATION, seed0=SEED0, workers=1, progress=False)
+    plain = run_campaign("canyon", 1, **kw)
+    nlos = run_campaign("canyon", 1, overrides=["son.gnss.nlos_prob=0.3"], **kw)
+    assert plain["campaign"] != nlos["campaign"] and not nlos["failed"]
+    assert nlos["spec"]["overrides"] == ["son.gnss.nlos_prob=0.3"] and plain["spec"]["overrides"] == []
+    rows = [json.loads(next((Path(r["campaign"]) / "runs").glob("seed_*.json")).read_text())["row"]
+            for r in (plain, nlos)]
+    # the same flight, but with reflections, which the son's C/N0 test finds
+    assert rows[0]["pr_nlos_excluded"] == 0 and rows[1]["pr_nlos_excluded"] > 0
 
 
 def test_aggregate_confidence_intervals_and_nees_band():
