@@ -8,7 +8,7 @@ Asserted: the chief's criterion — the 20-run average NEES inside the 95 % χ²
 under-confident on average), no epoch whose average exceeds 1.5 × the band's upper bound, and
 every run bounded and using its LOS. On these seeds the filter reaches 100 % of the epochs
 inside [2.02, 4.16] (grand average 2.7, max 3.2; 2.5 and 3.0 without shadow matching) and
-99.6 % on the tuning set 7001–7020 (docs/son.md). The near-constant errors are states of the
+98.8 % on the tuning set 7001–7020 (docs/son.md). The near-constant errors are states of the
 filter (father broadcast bias, baro, magnetometer, satellite biases, common iono/tropo):
 before, with them as memory-inflated noise, 59–88 % of the epochs were inside. The seeds are
 none of those the filter was tuned on (4004, 11–13, 201–208, 6101–6120, 6201–6220, 7001–7020,
