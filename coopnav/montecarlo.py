@@ -276,6 +276,12 @@ def aggregate(case: str, results: Sequence[Mapping], converge_s: float | None = 
 
 
 # ------------------------------------------------------------------------------ campaign
+def _override_items(overrides) -> tuple[str, ...]:
+    if isinstance(overrides, str | bytes | Mapping):
+        raise TypeError(f"overrides: expected a list of --set items (KEY=VALUE), got {type(overrides).__name__}")
+    return tuple(str(o) for o in overrides or ())
+
+
 def _campaign_dir(spec: CampaignSpec) -> Path:
     stem = Path(str(spec.preset)).stem
     # campaigns with other scenario values do not share a folder
@@ -372,7 +378,7 @@ def run_campaign(preset: str, runs: int, out: str | Path | None = None, *, case:
     spec = CampaignSpec(preset=str(preset), case=case, method=method, config=config or DEFAULT_CONFIG[case],
                         seed0=int(DEFAULT_SEED0 if seed0 is None else seed0),
                         duration_s=None if duration_s is None else float(duration_s), images=bool(images),
-                        overrides=tuple(str(o) for o in overrides or ()))
+                        overrides=_override_items(overrides))
     _check_spec(spec, runs)
     folder = Path(out) if out is not None else _campaign_dir(spec)
     runs_dir = folder / "runs"
@@ -383,6 +389,8 @@ def run_campaign(preset: str, runs: int, out: str | Path | None = None, *, case:
             old = json.loads(man_path.read_text())
         except ValueError:
             old = None
+        if isinstance(old, dict) and isinstance(old.get("spec"), dict):
+            old["spec"] = {"overrides": [], **old["spec"]}  # a manifest from before --set had none
         if isinstance(old, dict) and old.get("spec") != jsonable(asdict(spec)):
             diff = {k: (old.get("spec", {}).get(k), v) for k, v in jsonable(asdict(spec)).items()
                     if old.get("spec", {}).get(k) != v}

@@ -9,6 +9,7 @@ This module parses it into frozen dataclasses, validating every value: a bad one
 from __future__ import annotations
 
 import copy
+import re
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -79,7 +80,6 @@ class Scenario:
     vehicle_sections: tuple[Section, ...]
     gnss: Section
     link: LinkParams
-    link_overrides: dict
     relative: tuple[tuple[str, str], ...]
     camera_scene: Section
     canyon: Section
@@ -240,10 +240,15 @@ def load_scenario(
 
 def describe_overrides(overrides: dict | None) -> str:
     """``overrides`` as the ``--set`` items that give them (for messages)."""
+    import json
+
+    def text(v):
+        return v if isinstance(v, str) else json.dumps(v, default=str)
+
     try:
-        items = [f"link.{k}={v!r}" for k, v in (overrides.get("link") or {}).items()]
+        items = [f"link.{k}={text(v)}" for k, v in (overrides.get("link") or {}).items()]
         for name, secs in (overrides.get("vehicles") or {}).items():
-            items += [f"{name}.{sec}.{k}={v!r}" for sec, kv in secs.items() for k, v in kv.items()]
+            items += [f"{name}.{sec}.{k}={text(v)}" for sec, kv in secs.items() for k, v in kv.items()]
     except (AttributeError, TypeError):  # not of the documented shape: as it is
         return repr(overrides)
     return ", ".join(items)
@@ -317,7 +322,6 @@ def _load_scenario(
                 raise vs.error("targets", f"no other vehicle named {t!r}")
         if v.targets and v.camera is None:
             raise vs.error("targets", "a vehicle with targets needs a cam0 sensor")
-    link_over = dict((overrides or {}).get("link") or {})
     link = _dataclass_from(LinkParams, root.section("link", {}))
     # Relative-positioning pairs: explicit, or every tracker → target pair with GNSS on both.
     if "relative" in root:
@@ -342,7 +346,6 @@ def _load_scenario(
         vehicle_sections=tuple(vsecs),
         gnss=root.section("gnss", {}),
         link=link,
-        link_overrides=link_over,
         relative=tuple(rel),
         camera_scene=root.section("camera_scene", {}),
         canyon=root.section("canyon", {}),
@@ -350,8 +353,9 @@ def _load_scenario(
     )
 
 
-#: the sections of a vehicle that overrides may change (``load_scenario(overrides=...)``)
-OVERRIDABLE = ("gnss", "imu", "mag", "baro", "ahrs")
+#: the sections of a vehicle that overrides may change (``load_scenario(overrides=...)``), and
+#: the sensor each belongs to (an override of a sensor the vehicle lacks would be ignored)
+OVERRIDABLE = {"gnss": "gnss0", "imu": "imu0", "mag": "mag0", "baro": "baro0", "ahrs": "ahrs0"}
 
 
 def _with_overrides(root: Section, overrides: dict | None) -> Section:
@@ -389,24 +393,35 @@ def _with_overrides(root: Section, overrides: dict | None) -> Section:
                                   f"({', '.join(OVERRIDABLE)})")
             if not isinstance(kv, dict):
                 raise ConfigError(f"{where}: vehicles.{name}.{sec}: expected a mapping of key: value, got {kv!r}")
+            if OVERRIDABLE[sec] not in (v.get("sensors") or ()):
+                raise ConfigError(f"{where}: vehicles.{name}.{sec}: the vehicle has no {OVERRIDABLE[sec]} "
+                                  f"(sensors: {', '.join(map(str, v.get('sensors') or ()))})")
             if v.get(sec) is not None and not isinstance(v[sec], dict):
                 raise ConfigError(f"{where}: vehicles.{name}.{sec}: the file's section is not a mapping")
             v[sec] = {**(v.get(sec) or {}), **kv}
     return Section(doc, root.path, root.source, root.line, root._marks)
 
 
+_NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+
+
 def parse_set_options(items) -> dict:
     """``--set`` items (``link.KEY=VALUE``, ``VEHICLE.SECTION.KEY=VALUE``) → ``overrides``.
 
-    Values are YAML scalars or lists (``0.3``, ``true``, ``[0, 0, -0.1]``).
+    Values are YAML scalars or lists (``0.3``, ``1e-3``, ``true``, ``canyon``, ``[0, 0, -0.1]``);
+    an empty value or ``null`` is refused (the scenario would silently take its default).
 
     Raises
     ------
     ConfigError
-        An item not of that form (naming it).
+        An item not of that form, or without a value (naming it).
+    TypeError
+        ``items`` is a single string or a mapping instead of a sequence of items.
     """
     import yaml
 
+    if isinstance(items, str | bytes | dict):
+        raise TypeError(f"--set / overrides: expected a list of KEY=VALUE items, got {type(items).__name__}")
     out: dict = {}
     for item in items or ():
         key, eq, text = str(item).partition("=")
@@ -418,6 +433,10 @@ def parse_set_options(items) -> dict:
             value = yaml.safe_load(text)
         except yaml.YAMLError:
             raise ConfigError(f"--set {item!r}: the value is not a YAML scalar or list") from None
+        if value is None:
+            raise ConfigError(f"--set {item!r}: no value (to use the scenario's, leave the item out)")
+        if isinstance(value, str) and _NUMBER.fullmatch(value.strip()):  # YAML 1.1 reads 1e-3 as a string
+            value = float(value)
         if len(parts) == 2:
             out.setdefault("link", {})[parts[1]] = value
         else:

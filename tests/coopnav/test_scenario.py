@@ -98,7 +98,9 @@ def test_vehicle_section_overrides_merge_into_the_file_and_the_recorded_document
     ({"vehicles": {"son": {"baro": {"bias": 1.0}}}},
      r"canyon.yaml:\d+: vehicles\[0\].baro.bias: unknown key .*\(with the overrides son.baro.bias=1.0\)"),
     ({"vehicles": {"son": {"imu": {"rate_hz": -1.0}}}}, r"vehicles\[0\].imu.rate_hz: .*with the overrides"),
-], ids=["vehicle", "section", "not a mapping", "top section", "unknown key", "bad value"])
+    ({"vehicles": {"father": {"mag": {"disturbance_sigma_deg": 1.0}}}},
+     r"overrides: vehicles.father.mag: the vehicle has no mag0 \(sensors: imu0, gnss0\)"),
+], ids=["vehicle", "section", "not a mapping", "top section", "unknown key", "bad value", "sensor not carried"])
 def test_bad_overrides_name_what_is_wrong(over, pattern):
     with pytest.raises(ConfigError, match=pattern):
         load_scenario("canyon", overrides=over)
@@ -112,9 +114,16 @@ def test_set_options_become_overrides():
         "vehicles": {"son": {"gnss": {"nlos_prob": 0.3, "mask": "canyon"}, "imu": {"gyro_bias_sigma": [0, 0]}}},
         "link": {"drop_prob": 0.3}}
     assert parse_set_options([]) == {}
+    # YAML 1.1 would leave 1e-3 a string
+    assert parse_set_options(["link.drop_prob=1e-1"]) == {"link": {"drop_prob": 0.1}}
     for bad in ("son.gnss=1", "nlos_prob=0.3", "a.b.c.d=1", "son.gnss.nlos_prob", "son..x=1", "son.gnss.k=[1"):
         with pytest.raises(ConfigError, match="--set"):
             parse_set_options([bad])
+    for empty in ("son.gnss.mask=", "son.gnss.mask=null", "son.gnss.mask=~"):
+        with pytest.raises(ConfigError, match="no value"):
+            parse_set_options([empty])
+    with pytest.raises(TypeError, match="list of KEY=VALUE"):
+        parse_set_options("son.gnss.nlos_prob=0.3")
 
 
 def test_a_scenario_file_path_loads(tmp_path):

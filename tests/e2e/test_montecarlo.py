@@ -140,6 +140,17 @@ def test_bad_parameters(tmp_path, kw, match):
         run_campaign("ft1", runs, tmp_path / "x", progress=False, **args)
 
 
+def test_a_manifest_from_before_set_options_is_the_same_campaign(tmp_path):
+    out = tmp_path / "c"
+    kw = dict(duration_s=DURATION, seed0=SEED0, workers=1, progress=False)
+    run_campaign("ft1", 1, out, **kw)
+    man = json.loads((out / "campaign.json").read_text())
+    del man["spec"]["overrides"]
+    (out / "campaign.json").write_text(json.dumps(man))
+    again = run_campaign("ft1", 1, out, **kw)
+    assert again["reused"] == [SEED0] and again["computed"] == []
+
+
 def test_campaign_with_scenario_overrides_has_its_own_folder_and_applies_them(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the default folders are under results/
     kw = dict(duration_s=DURATION, seed0=SEED0, workers=1, progress=False)
