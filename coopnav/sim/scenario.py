@@ -379,14 +379,14 @@ def _with_overrides(root: Section, overrides: dict | None) -> Section:
     if not isinstance(vehicles, dict):
         raise ConfigError(f"{where}: vehicles: expected {{name: {{section: {{key: value}}}}}}, got {vehicles!r}")
     items = doc.get("vehicles") if isinstance(doc.get("vehicles"), list) else []
-    names = [v.get("name") for v in items if isinstance(v, dict)]
+    by_name = {v.get("name"): v for v in items if isinstance(v, dict)}  # the file's checks come later
     for name, secs in vehicles.items():
-        if name not in names:
+        if name not in by_name:
             raise ConfigError(f"{where}: vehicles.{name}: no such vehicle "
-                              f"(the scenario has {', '.join(map(str, names))})")
+                              f"(the scenario has {', '.join(map(str, by_name))})")
         if not isinstance(secs, dict):
             raise ConfigError(f"{where}: vehicles.{name}: expected {{section: {{key: value}}}}, got {secs!r}")
-        v = items[names.index(name)]
+        v = by_name[name]
         for sec, kv in secs.items():
             if sec not in OVERRIDABLE:
                 raise ConfigError(f"{where}: vehicles.{name}.{sec}: not a section overrides may change "
