@@ -136,17 +136,11 @@ def _check_spec(spec: CampaignSpec, runs: int) -> None:
     if spec.duration_s is not None and not (math.isfinite(spec.duration_s) and spec.duration_s > 0):
         raise ValueError(f"--duration: must be > 0 s, got {spec.duration_s!r}")
     if spec.overrides:  # a bad value fails now, not in every worker
-        from coopnav.sim.scenario import describe_overrides, load_scenario, parse_set_options
-        from coopnav.sim.simulate import receiver_config
+        from coopnav.sim.scenario import load_scenario, parse_set_options
+        from coopnav.sim.simulate import check_late_sections
 
         over = parse_set_options(spec.overrides)
-        sc = load_scenario(spec.preset, overrides=over)
-        for v in sc.vehicles:
-            if "gnss0" in v.sensors:
-                try:
-                    receiver_config(sc, v)
-                except ValueError as exc:
-                    raise ValueError(f"{exc} (with the overrides {describe_overrides(over)})") from None
+        check_late_sections(load_scenario(spec.preset, overrides=over), images=spec.images, overrides=over)
 
 
 # ------------------------------------------------------------------------------ one run

@@ -60,7 +60,7 @@ from .sensors import (
 )
 from .trajectory import ideal_imu
 
-__all__ = ["simulate_flight", "SimContext"]
+__all__ = ["simulate_flight", "check_late_sections", "SimContext"]
 
 #: Stages of the flight's SeedSequence (order is part of the format of a seed: never reorder).
 _STREAMS = ("motion", "imu", "mag", "baro", "ahrs", "gnss", "link", "camera", "render", "map")
@@ -702,6 +702,32 @@ def _cameras(w: FlightWriter, ctx: SimContext, rngs: dict, images: bool, progres
 
 
 # ------------------------------------------------------------------------------------ main
+def check_late_sections(sc: Scenario, *, images: bool, overrides: dict | None = None) -> None:
+    """Check every section of ``sc`` that the simulation reads only late (the receivers, the
+    sky, the city map, the renderer's scene), so that a bad value stops a run before anything
+    is written — or a campaign before its workers start.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and key; with ``overrides``, listing them too (a bad value may be one).
+    """
+    for v in sc.vehicles:
+        if "gnss0" in v.sensors:
+            try:
+                receiver_config(sc, v)
+            except ValueError as exc:  # ConfigError, or a receiver model's own check
+                if not overrides:
+                    raise
+                raise ConfigError(f"{exc} (with the overrides {describe_overrides(overrides)})") from None
+    sc.gnss.check_keys({"rate_hz", "almanac"})
+    _city_map_params(sc)
+    if images:
+        from .render import SceneConfig
+
+        SceneConfig.from_mapping(sc.camera_scene.raw() or None, source=f"{sc.source}: camera_scene")
+
+
 def simulate_flight(
     preset: str | Path,
     out: str | Path,
@@ -760,21 +786,7 @@ def simulate_flight(
     def gen(stage: str, i: int = 0) -> np.random.Generator:
         return np.random.default_rng(children[stage][i])
 
-    # Every section that is only read late is checked now, before anything is written.
-    for v in sc.vehicles:
-        if "gnss0" in v.sensors:
-            try:
-                receiver_config(sc, v)
-            except ValueError as exc:  # ConfigError, or a receiver model's own check
-                if not overrides:
-                    raise
-                raise ConfigError(f"{exc} (with the overrides {describe_overrides(overrides)})") from None
-    sc.gnss.check_keys({"rate_hz", "almanac"})
-    _city_map_params(sc)
-    if images:
-        from .render import SceneConfig
-
-        SceneConfig.from_mapping(sc.camera_scene.raw() or None, source=f"{sc.source}: camera_scene")
+    check_late_sections(sc, images=images, overrides=overrides)
     origin = sc.origin
     g_n, w_ie_n = gravity_n(origin), earth_rate_n(origin)
     motions = build_trajectories(
