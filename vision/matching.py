@@ -107,6 +107,9 @@ class MatchResult:
         Highest score of the search region outside a disk of ``unique_radius_px`` around the
         maximum (the strongest *other* peak: a look-alike or a ridge such as a horizon the
         template slides along); NaN when not asked for or when no position lies outside.
+    uv2 : tuple of float
+        Position of that other peak (template centre at its integer maximum, image
+        coordinates, px); NaN when ``score2`` is.
     reason : str or None
         Why there is no maximum: ``'template_too_large'``, ``'flat_template'``,
         ``'region_outside_image'`` (the region does not intersect the image),
@@ -125,6 +128,7 @@ class MatchResult:
     n_positions: int
     reason: str | None = None
     score2: float = float("nan")
+    uv2: tuple[float, float] = (float("nan"), float("nan"))
 
 
 def _fail(reason: str, n: int = 0) -> MatchResult:
@@ -718,8 +722,10 @@ def _score_map(image, template, center_bounds, valid_mask, exclude, hat=None, ra
 
 def _peak_at(sm: _ScoreMap, ry: int, rx: int, subpixel: str, cov_scale: float,
              cov_floor_px: float, cov_min_score: float = -np.inf,
-             score2: float = math.nan) -> MatchResult:
-    """Refine the score-map position (ry, rx) into a MatchResult (``score2`` goes into it)."""
+             score2: float = math.nan, uv2: tuple[float, float] = (math.nan, math.nan)
+             ) -> MatchResult:
+    """Refine the score-map position (ry, rx) into a MatchResult (``score2`` and its position
+    ``uv2`` go into it)."""
     R = sm.R
     if 0 < ry < R.shape[0] - 1 and 0 < rx < R.shape[1] - 1:  # the usual, interior peak
         z9 = R[ry - 1 : ry + 2, rx - 1 : rx + 2].ravel().tolist()
@@ -751,7 +757,7 @@ def _peak_at(sm: _ScoreMap, ry: int, rx: int, subpixel: str, cov_scale: float,
         nsr = (1.0 - g * g) / (g * g * max(int(sm.n_pix), 1))
         cov = _ncc_cov(nsr, huu, huv, huv, hvv, (eu, ev), cov_scale * eta, cov_floor_px)
     return MatchResult(True, score, uv, uv_int, cov, hess, bool(at_border), sm.nr * sm.nc,
-                       None, score2)
+                       None, score2, uv2)
 
 
 def grey_ncc_at(image: np.ndarray, template: np.ndarray, uv_int: tuple[float, float]) -> float:
@@ -838,12 +844,14 @@ def match_template(
         return _fail("masked" if (valid_mask is not None or exclude) else "no_finite_score",
                      int(core.size))
     iy, ix = divmod(int((core == best).argmax()), core.shape[1])
-    score2 = math.nan
+    score2, uv2 = math.nan, (math.nan, math.nan)
     if unique_radius_px is not None and best > cov_min_score:
         # Only a peak the caller may accept needs its rival (as for the covariance).
-        score2 = second_peak(core, (iy, ix), unique_radius_px)
+        score2, rc2 = second_peak(core, (iy, ix), unique_radius_px, return_position=True)
+        if rc2 is not None:
+            uv2 = (float(sm.xa + sm.c0 + rc2[1] + sm.cu), float(sm.ya + sm.r0 + rc2[0] + sm.cv))
     return _peak_at(sm, iy + sm.r0, ix + sm.c0, subpixel, cov_scale, cov_floor_px,
-                    cov_min_score, score2)
+                    cov_min_score, score2, uv2)
 
 
 _OFFSETS_SQ: dict = {}
@@ -861,7 +869,8 @@ def _offsets_sq(k: int) -> np.ndarray:
     return hit
 
 
-def second_peak(scores: np.ndarray, peak_rc: tuple[int, int], radius_px: float) -> float:
+def second_peak(scores: np.ndarray, peak_rc: tuple[int, int], radius_px: float,
+                return_position: bool = False):
     """Highest finite score farther than ``radius_px`` from ``peak_rc`` (NaN if none).
 
     Parameters
@@ -872,10 +881,12 @@ def second_peak(scores: np.ndarray, peak_rc: tuple[int, int], radius_px: float) 
         Position of the maximum in ``scores``.
     radius_px : float
         Radius of the main lobe excluded around the maximum, px (≥ 0).
+    return_position : bool
+        Also return its ``(row, col)`` in ``scores`` (None when there is none).
 
     Returns
     -------
-    float
+    float, or (float, (int, int) or None) with ``return_position``
         The strongest other peak: a second object that the template fits about as well, or,
         for a template dominated by an edge (the horizon, a cloud border), the ridge it slides
         along. The main lobe of a compact target is about as wide as the target, so
@@ -897,8 +908,16 @@ def second_peak(scores: np.ndarray, peak_rc: tuple[int, int], radius_px: float) 
         yy, xx = np.ogrid[ra:rb, ca:cb]
         d2 = (yy - r0) ** 2 + (xx - c0) ** 2
     work[ra:rb, ca:cb][d2 <= radius_px * radius_px] = -np.inf
-    best = float(work.max()) if work.size else -np.inf
-    return best if math.isfinite(best) else float("nan")
+    if not return_position:
+        best = float(work.max()) if work.size else -np.inf
+        return best if math.isfinite(best) else float("nan")
+    if not work.size:
+        return float("nan"), None
+    k2 = int(work.argmax())
+    best = float(work.flat[k2])
+    if not math.isfinite(best):
+        return float("nan"), None
+    return best, divmod(k2, work.shape[1])
 
 
 def match_candidates(

@@ -272,6 +272,17 @@ class TrackerParams:
         ft3 6103): of the TM-inside matches above 0.86, the wrong ones (> τ_pix off) had a
         second peak of median 0.97 (a template cut on the horizon sliding along it), the right
         ones ≤ 0.84 in 99 % of the frames.
+    tm_resolve_margin : float
+        An ambiguous TM-inside match (``tm_unique``) keeps its best peak when that peak beats
+        the rival (:attr:`vision.matching.MatchResult.uv2`) by at least this NCC margin *and*
+        lies closer to the tracking prediction, provided the previous frame was measured (a
+        coasted prediction drifts); ``0`` = off, every ambiguous match refused (beyond the
+        paper; ``TM_IN:resolved`` in the detail). A target flying just above a ridge or a
+        cloud bank has a rival peak on the edge below it; refusing both lost the target for a
+        few frames, and the coasted prediction then slid onto the edge (ft1 7821: CD 92.96 →
+        98.24 %, WD 3.27 → 0 %). Measured on 28 flights (docs/vision.md §8.0.6): never worse
+        on ft1; 0.01 let a near-tie pick the edge (ft1 7824 WD 0.5 → 3.8 %), and without the
+        previous-frame condition a drifted prediction picked it (ft1 7832 WD 5.0 → 9.3 %).
     det_memory : bool
         When a track is deleted, remember its last image template; the detector tries it
         besides the database template (the higher γmax wins, same threshold τ_det). After a
@@ -418,6 +429,7 @@ class TrackerParams:
     mf_verify_min: float = -1.0
     mf_verify_snr: float = 0.0
     tm_unique: bool = True
+    tm_resolve_margin: float = 0.02
     mf_gate_px: float = 18.0
     mf_gate_snr: float = 20.0
     tm_gate_px: float = 18.0
@@ -459,7 +471,8 @@ class TrackerParams:
                         "mf_min_blob_frac", "bh_sigma_floor", "tm_cov_floor_px",
                         "mf_cov_floor_px", "recenter_max_px", "scale_tol", "recenter_deadband_px",
                         "assoc_memory_s", "mf_tm_agree_px", "det_mf_agree_px", "mf_verify_snr",
-                        "mf_gate_px", "mf_gate_snr", "tm_gate_px", "tm_gate_g2", "tr_innov_carry")
+                        "mf_gate_px", "mf_gate_snr", "tm_gate_px", "tm_gate_g2", "tr_innov_carry",
+                        "tm_resolve_margin")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")

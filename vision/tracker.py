@@ -791,6 +791,31 @@ def _associate(jobs: dict[str, _DetJob], cands: dict[str, list[MatchResult]],
 
 
 # ------------------------------------------------------------------------------ tracking
+def _ambiguity_resolved(m, u_pr: float, v_pr: float, params: TrackerParams,
+                        steps: list) -> bool:
+    """Whether an ambiguous TM-inside match (``score2`` also passes) may keep its best peak.
+
+    Beyond the paper (``tm_resolve_margin``): the best peak is kept when it beats the rival by
+    at least the margin *and* lies closer to the tracking prediction ``(u_pr, v_pr)``; both
+    the template and the motion then point at the same peak. A rival nearly as good, or one
+    the prediction favours, leaves the match ambiguous (the MF takes over). The caller asks
+    only when the previous frame was measured: a prediction coasted over failed frames drifts
+    by several pixels a frame and would favour whatever lies where it drifted.
+    """
+    if not params.tm_resolve_margin > 0:
+        return False
+    if not (np.isfinite(u_pr) and np.isfinite(v_pr) and np.isfinite(m.uv2[0])):
+        return False
+    if m.score - m.score2 < params.tm_resolve_margin:
+        return False
+    d1 = math.hypot(m.uv[0] - u_pr, m.uv[1] - v_pr)
+    d2 = math.hypot(m.uv2[0] - u_pr, m.uv2[1] - v_pr)
+    if not d1 < d2:
+        return False
+    steps.append(f"TM_IN:resolved({m.score:.3f}/{m.score2:.3f},{d1:.0f}<{d2:.0f}px)")
+    return True
+
+
 def _anchor_match(state: TrackState, frame: _Frame, bounds, range_m: float, exp_wh,
                   params: TrackerParams, exclude, steps: list, tpl, tpl_range, tpl_cov,
                   gamma: float, last_reason: str, method: str = "TM_IN"):
@@ -1059,7 +1084,8 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
         elif m.at_image_border:
             steps.append(f"TM_IN:target_at_border({m.score:.3f})")
             structural = structural or "target_at_border"
-        elif params.tm_unique and m.score2 > params.tau_tr_in:
+        elif (params.tm_unique and m.score2 > params.tau_tr_in
+              and not (state.n_fail == 0 and _ambiguity_resolved(m, u_pr, v_pr, params, steps))):
             # A second position, beyond the main lobe, also passes: the template fits a ridge
             # (the horizon, a cloud edge) or a look-alike as well as the target. The MF's own
             # rule ("exactly one candidate") applied to the NCC.

@@ -32,6 +32,15 @@ def test_second_peak_ignores_the_main_lobe_and_nan():
         second_peak(s, (5, 5), -1.0)
 
 
+def test_second_peak_reports_its_position():
+    s = np.full((20, 30), 0.1)
+    s[5, 5], s[5, 6], s[15, 25] = 0.95, 0.9, 0.7
+    v, rc = second_peak(s, (5, 5), 3.0, return_position=True)
+    assert v == pytest.approx(0.7) and rc == (15, 25)
+    v, rc = second_peak(s, (5, 5), 100.0, return_position=True)
+    assert np.isnan(v) and rc is None
+
+
 def test_match_reports_the_second_target_as_score2():
     rng = np.random.default_rng(2)
     img = compose(background((120, 160), rng, gradient=0.0), [(50.0, 60.0), (110.0, 60.0)],
@@ -41,6 +50,10 @@ def test_match_reports_the_second_target_as_score2():
     assert np.isnan(one.score2)  # not asked for
     m = match_template(img, tpl, unique_radius_px=15.0)
     assert m.score > 0.95 and m.score2 > 0.9  # the twin 60 px away
+    # uv2: the other twin's centre (integer position), whichever of the two won
+    assert {round(m.uv[0] / 10), round(m.uv2[0] / 10)} == {5, 11}
+    assert abs(m.uv2[1] - 60.0) <= 1.0 and abs(abs(m.uv2[0] - m.uv[0]) - 60.0) <= 1.0
+    assert np.isnan(one.uv2[0])
     lone = match_template(img[:, :85], tpl, unique_radius_px=15.0)
     assert lone.score > 0.95 and lone.score2 < 0.6
 
@@ -76,6 +89,49 @@ def test_a_twin_in_the_window_makes_tm_inside_ambiguous(seq, unique):
             assert r.reason in ("mf_ambiguous", "tm_ambiguous", "mf_none")
     else:
         assert r.method == "TM_IN" and r.detail.startswith("TM_IN:ok")
+
+
+def _twin_frame(seq, at_target, beside, size_beside):
+    """The frame-1 image with an object of the template's size at ``at_target`` and a
+    look-alike of another size ``beside`` (both inside the 50x50 window)."""
+    rng = np.random.default_rng(3)
+    img = compose(background((480, 752), rng, 170.0, 40.0), [at_target], rng, (10.0, 6.7),
+                  contrast=-100.0, noise=3.0)
+    return compose(img, [beside], rng, size_beside, contrast=-100.0, noise=0.0, as_uint8=True)
+
+
+@pytest.mark.parametrize("margin", [0.02, 0.0])
+def test_a_clear_best_peak_at_the_prediction_resolves_the_ambiguity(seq, margin):
+    """tm_resolve_margin: the template's best fit is also where the motion predicts it."""
+    params = TrackerParams(tm_resolve_margin=margin)
+    s = _track_state(seq, params)
+    uv = seq["uv"][1, 0]
+    img = _twin_frame(seq, tuple(uv), (uv[0] + 20, uv[1]), (13.0, 9.0))
+    _, r = track_target(s, seq["t"][1], img, CAM, C_BC, seq["C_nb"][1], "d1",
+                        TargetInput(SELECT, seq["rho_n"][1][0]), params)
+    if margin > 0:
+        assert "TM_IN:resolved(" in r.detail and r.method == "TM_IN"
+        assert np.hypot(*(np.asarray(r.uv) - uv)) < 1.0
+    else:
+        assert "TM_IN:tm_ambiguous(" in r.detail and r.method != "TM_IN"
+
+
+def test_the_ambiguity_stays_when_the_prediction_favours_the_rival_or_has_coasted(seq):
+    import dataclasses
+
+    params = TrackerParams(tm_resolve_margin=0.02)
+    s = _track_state(seq, params)
+    uv = seq["uv"][1, 0]
+    args = (seq["t"][1],)
+    rest = (CAM, C_BC, seq["C_nb"][1], "d1", TargetInput(SELECT, seq["rho_n"][1][0]), params)
+    # the better fit 20 px from the prediction, the look-alike on it: not resolved
+    img = _twin_frame(seq, (uv[0] + 20, uv[1]), tuple(uv), (13.0, 9.0))
+    _, r = track_target(s, *args, img, *rest)
+    assert "TM_IN:tm_ambiguous(" in r.detail and "resolved" not in r.detail
+    # the resolvable frame, but the previous frame failed (the prediction has coasted)
+    img = _twin_frame(seq, tuple(uv), (uv[0] + 20, uv[1]), (13.0, 9.0))
+    _, r = track_target(dataclasses.replace(s, n_fail=1), *args, img, *rest)
+    assert "TM_IN:tm_ambiguous(" in r.detail and "resolved" not in r.detail
 
 
 def test_an_update_on_a_ridge_is_refused():
