@@ -36,7 +36,7 @@ def cmd_track(args) -> int:
     params = _params(args)
     _, metrics = run_tracker(args.flight, params, templates=args.templates, out=args.out,
                              tracker=args.tracker, threads=args.threads,
-                             progress=not args.quiet and not args.json)
+                             progress=not args.quiet and not args.json, attitude=args.attitude)
     if args.json:
         emit_json(metrics)
     else:
@@ -103,6 +103,9 @@ def register(subparsers) -> None:
     s.add_argument("--out", type=Path, default=None,
                    help="results table (default FLIGHT/results/track.csv)")
     s.add_argument("--tracker", default=None, help="camera vehicle (default: the first one)")
+    s.add_argument("--attitude", choices=("ahrs", "filter"), default="ahrs",
+                   help="attitude hint: the autopilot's ahrs0 (the paper's, default) or the "
+                        "tracker's own navigation filter without the camera")
     _common(s)
     s.set_defaults(func=cmd_track)
 

@@ -17,7 +17,10 @@ position fix available at the two vehicles")
   eq. (4) differences twice; averaging 10 samples removes most of it (measured: the share of
   frames whose target falls in the 50×50 window grows from 92–96 % to 98–100 %). The window
   reaches 0.1 s past the frame: the hint is ready 0.1 s after the exposure, a latency the
-  1 Hz processing absorbs. The camera mount ``C_bc`` is the rotation part of
+  1 Hz processing absorbs. ``attitude="filter"`` (``coopnav track --attitude filter``,
+  beyond the paper) takes the tracker's own navigation filter without the camera instead
+  (:func:`filter_attitude`): tilt within ~0.1° instead of the autopilot's 0.5–3°, heading
+  within 1.5–3° instead of 20–30°. The camera mount ``C_bc`` is the rotation part of
   ``cam0/sensor.yaml``'s ``T_BS``; its lever arm (centimetres) is neglected, as in the paper.
 * **Relative position** ``rho_n``: only what the tracker has at the frame time. The last
   data-link message of the target received at or before the frame (``links/<target>__<
@@ -301,6 +304,9 @@ class FlightInputs:
         ``read_frame(i) -> ndarray`` (raises on an unreadable image).
     rate_hz : float
         Camera rate from its sensor.yaml.
+    attitude : str
+        Where ``C_nb`` comes from (:data:`ATTITUDE_SOURCES`; ``filter`` records the filter:
+        ``chief_filter`` or ``son_filter``).
     """
 
     root: Path
@@ -318,6 +324,7 @@ class FlightInputs:
     range_true: Mapping[str, np.ndarray]
     read_frame: Callable[[int], np.ndarray] = field(repr=False)
     rate_hz: float = 1.0
+    attitude: str = "ahrs"
 
     @property
     def n_frames(self) -> int:
@@ -445,6 +452,60 @@ def broadcast_relative_position(flight, tracker: str, target: str, t_ns: np.ndar
     return out, out_rate
 
 
+#: ``load_inputs(attitude=...)`` / ``coopnav track --attitude``
+ATTITUDE_SOURCES = ("ahrs", "filter")
+#: output rate of the navigation filter whose attitude the hints take, Hz: the slerp between
+#: two outputs reads at most 1/50 s of IMU after the frame, less than any pipeline's latency
+FILTER_ATTITUDE_RATE_HZ = 50.0
+
+
+def filter_attitude(flight, tracker: str) -> tuple[np.ndarray, np.ndarray, str]:
+    """The tracker's attitude from its own navigation filter without the camera (beyond the
+    paper's autopilot hint).
+
+    A vehicle with GNSS fixes runs the chief EKF's ``gnss-ins-mag`` configuration (IMU, GNSS,
+    magnetometer: :func:`coopnav.estimation.chief.run_chief`); a son without fixes its own
+    ``ins+prall`` filter (as :func:`own_navigation`). Both are causal: the estimate at an
+    output time uses the measurements received by then. The camera is not used, so the
+    front-end does not feed on its own output; an online system would use the full filter's
+    attitude (with the LOS), which is at least as good.
+
+    Returns
+    -------
+    t_ns : ndarray, shape (M,), int64
+        Output stamps (every 1/:data:`FILTER_ATTITUDE_RATE_HZ` s from the filter's start).
+    q_nb : ndarray, shape (M, 4)
+    source : {"chief_filter", "son_filter"}
+
+    Raises
+    ------
+    ValueError
+        The vehicle lacks what the filter needs (named by the filter's own checks).
+    """
+    vm = flight.vehicle(tracker)
+    has_fix = False
+    if "gnss0" in vm.sensors:
+        has_fix = bool(np.asarray(flight.table(tracker, "gnss0/fix")["t_ns"]).size)
+    if not has_fix and vm.role == "son":
+        from coopnav.estimation.son import SonConfig, run_son
+
+        seed = flight.meta.seed if flight.meta.seed is not None else 0
+        run = run_son(flight, SonConfig.from_name(
+            "ins+prall", los_seed=seed, init_seed=seed, output_rate_hz=FILTER_ATTITUDE_RATE_HZ))
+        est = run.estimates
+        t_ns = np.round(np.asarray(est.t, dtype=float) * 1e9).astype(np.int64)
+        return t_ns, np.asarray(est.q_nb, dtype=float), "son_filter"
+    if not has_fix:
+        raise ValueError(f"{flight.root}/{tracker}/gnss0/fix.csv: --attitude filter needs the "
+                         f"tracker's GNSS fixes (or a son's own filter); {tracker!r} has none")
+    from coopnav.estimation.chief import ChiefConfig, run_chief
+
+    run = run_chief(flight, ChiefConfig.from_name("gnss-ins-mag", vehicle=tracker,
+                                                  output_rate_hz=FILTER_ATTITUDE_RATE_HZ))
+    return (np.asarray(run.t_ns, dtype=np.int64), np.asarray(run.estimates.q_nb, dtype=float),
+            "chief_filter")
+
+
 def attitude_at(t_src_ns: np.ndarray, q_src: np.ndarray, t_ns: np.ndarray,
                 smooth_s: float = 0.1) -> np.ndarray:
     """Autopilot attitude at frame times: slerp, or the mean over ``±smooth_s``.
@@ -491,7 +552,7 @@ def attitude_at(t_src_ns: np.ndarray, q_src: np.ndarray, t_ns: np.ndarray,
 
 def load_inputs(flight_dir: str | os.PathLike, tracker: str | None = None,
                 max_hint_age_s: float = 5.0, propagate: bool = True,
-                ahrs_smooth_s: float = 0.1) -> FlightInputs:
+                ahrs_smooth_s: float = 0.1, attitude: str = "ahrs") -> FlightInputs:
     """Read a flight's frames list, hints and truth for the front-end (module docstring).
 
     Parameters
@@ -503,6 +564,10 @@ def load_inputs(flight_dir: str | os.PathLike, tracker: str | None = None,
         See :func:`broadcast_relative_position`.
     ahrs_smooth_s : float
         Half-width of the AHRS averaging window around each frame, s (:func:`attitude_at`).
+    attitude : {"ahrs", "filter"}
+        The attitude hint: the autopilot's (the paper's) or the tracker's own navigation
+        filter without the camera (:func:`filter_attitude`; frames before the filter's first
+        output keep the autopilot's).
 
     Raises
     ------
@@ -512,6 +577,8 @@ def load_inputs(flight_dir: str | os.PathLike, tracker: str | None = None,
     from coopnav.io import Flight
     from filters import so3
 
+    if attitude not in ATTITUDE_SOURCES:
+        raise ValueError(f"attitude: expected one of {ATTITUDE_SOURCES}, got {attitude!r}")
     flight = Flight.open(flight_dir)
     tracker = _pick_tracker(flight, tracker)
     targets = tuple(flight.vehicle(tracker).targets)
@@ -523,7 +590,14 @@ def load_inputs(flight_dir: str | os.PathLike, tracker: str | None = None,
     camera = flight.camera(tracker)
     ahrs = flight.table(tracker, "ahrs0")
     q = np.stack([ahrs["q_w"], ahrs["q_x"], ahrs["q_y"], ahrs["q_z"]], -1)
-    C_nb = so3.quat_to_dcm(attitude_at(ahrs["t_ns"], q, t_ns, ahrs_smooth_s))
+    q_frames = attitude_at(ahrs["t_ns"], q, t_ns, ahrs_smooth_s)
+    source = "ahrs"
+    if attitude == "filter":
+        t_f, q_f, source = filter_attitude(flight, tracker)
+        ok = t_ns >= t_f[0]  # before the filter starts: the autopilot's
+        if ok.any():
+            q_frames[ok] = attitude_at(t_f, q_f, t_ns[ok], 0.0)
+    C_nb = so3.quat_to_dcm(q_frames)
     lab = flight.labels(tracker)
     rho, rate, in_fov, u_true, v_true, r_true = {}, {}, {}, {}, {}, {}
     own = own_navigation(flight, tracker)
@@ -551,7 +625,7 @@ def load_inputs(flight_dir: str | os.PathLike, tracker: str | None = None,
 
     return FlightInputs(Path(flight_dir), tracker, targets, t_ns, camera, C_bc, C_nb, rho,
                         rate, in_fov, u_true, v_true, r_true, read,
-                        float(cam_yaml.get("rate_hz", 1.0) or 1.0))
+                        float(cam_yaml.get("rate_hz", 1.0) or 1.0), source)
 
 
 # ------------------------------------------------------------------------------ running
@@ -762,14 +836,15 @@ def summarize(inputs: FlightInputs, results: Mapping[str, list], seconds: float,
     top["camera_frames"] = n
     top["flight"] = str(inputs.root)
     top["tracker"] = inputs.tracker
+    top["attitude"] = inputs.attitude
     top["targets"] = per
     return top
 
 
 def run_tracker(flight_dir: str | os.PathLike, params=None, templates=None,
                 out: str | os.PathLike | None = None, *, tracker: str | None = None,
-                threads: int | None = 1, progress: bool = False, write: bool = True
-                ) -> tuple[dict[str, list], dict[str, Any]]:
+                threads: int | None = 1, progress: bool = False, write: bool = True,
+                attitude: str = "ahrs") -> tuple[dict[str, list], dict[str, Any]]:
     """Run the vision front-end on a flight and score it (``coopnav track``).
 
     Parameters
@@ -789,6 +864,8 @@ def run_tracker(flight_dir: str | os.PathLike, params=None, templates=None,
     progress : bool
     write : bool
         Write the table (False: only return the results).
+    attitude : {"ahrs", "filter"}
+        The attitude hint (:func:`load_inputs`).
 
     Returns
     -------
@@ -808,7 +885,7 @@ def run_tracker(flight_dir: str | os.PathLike, params=None, templates=None,
 
     params = params if params is not None else TrackerParams()
     selector = make_selector(templates)
-    inputs = load_inputs(flight_dir, tracker)
+    inputs = load_inputs(flight_dir, tracker, attitude=attitude)
     timing: dict = {}
     results, seconds = run_inputs(inputs, params, selector, threads=threads, progress=progress,
                                   timing=timing)

@@ -22,6 +22,7 @@ from coopnav.pipeline.sweep import parse_sweep, run_sweep
 from coopnav.pipeline.track import (
     TRACK_KIND,
     DatabaseSelector,
+    attitude_at,
     broadcast_relative_position,
     load_inputs,
     make_selector,
@@ -132,6 +133,41 @@ def test_hints_are_causal_and_close_to_the_truth(flights):
     r_hold, _ = broadcast_relative_position(f, "chief", "deputy1", t, propagate=False)
     assert np.nanmax(np.linalg.norm(r_hold - rho, axis=1)) < 5.0
     assert np.isfinite(rate[ok]).all()
+
+
+def test_filter_attitude_hint_is_closer_to_the_truth_than_the_autopilot(flights, capsys):
+    """--attitude filter: the chief's own GNSS/INS/magnetometer filter without the camera."""
+    from filters import so3
+
+    fl, db = flights
+    f = Flight.open(fl)
+    ahrs = load_inputs(fl)
+    filt = load_inputs(fl, attitude="filter")
+    assert ahrs.attitude == "ahrs" and filt.attitude == "chief_filter"
+    gt = f.table("chief", "groundtruth")
+    q = np.stack([gt[k] for k in ("q_w", "q_x", "q_y", "q_z")], -1)
+    C_true = so3.quat_to_dcm(attitude_at(gt["t_ns"], q, ahrs.t_ns, 0.0))
+
+    def tilt_deg(C):  # RMS of the N, E components of the attitude error after 5 s
+        err = np.array([so3.log(a @ b.T) for a, b in zip(C[5:], C_true[5:])])
+        return np.degrees(np.sqrt(np.mean(err[:, :2] ** 2)))
+
+    # on this 20-s flight the filter's tilt error is 0.3-0.5 deg while it converges (0.1 deg
+    # over a whole flight), the autopilot's 0.4-1.2 deg
+    assert tilt_deg(filt.C_nb) < 0.7 * tilt_deg(ahrs.C_nb)
+    rc = main(["track", str(fl), "--templates", str(db), "--json", "--attitude", "filter"])
+    assert rc == 0 and json.loads(capsys.readouterr().out)["attitude"] == "chief_filter"
+    with pytest.raises(ValueError, match="attitude"):
+        load_inputs(fl, attitude="gyro")
+
+
+def test_filter_attitude_needs_fixes_or_a_son(flight_copy):
+    fl, _ = flight_copy
+    fix = fl / "chief" / "gnss0" / "fix.csv"
+    header = fix.read_text().splitlines()[0]
+    fix.write_text(header + "\n")  # no fix at all
+    with pytest.raises(ValueError, match=r"fix\.csv.*attitude filter"):
+        load_inputs(fl, attitude="filter")
 
 
 # ------------------------------------------------------------------ failure paths
