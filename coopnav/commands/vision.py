@@ -54,7 +54,7 @@ def cmd_sweep(args) -> int:
     params = _params(args)
     res = run_sweep(args.flight, args.param, params, templates=args.templates, mode=args.mode,
                     out_dir=args.out, tracker=args.tracker, plot=not args.no_plot,
-                    progress=not args.quiet and not args.json)
+                    progress=not args.quiet and not args.json, attitude=args.attitude)
     if args.json:
         emit_json(res)
     else:
@@ -94,6 +94,12 @@ def _common(s: argparse.ArgumentParser) -> None:
     s.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _attitude(s) -> None:
+    s.add_argument("--attitude", choices=("ahrs", "filter"), default="ahrs",
+                   help="attitude hint: the autopilot's ahrs0 (the paper's, default) or the "
+                        "tracker's own navigation filter without the camera (docs/vision.md §4)")
+
+
 def register(subparsers) -> None:
     """Add the vision commands to the ``coopnav`` CLI."""
     s = subparsers.add_parser("track", help="run the vision front-end on a flight and score it")
@@ -103,9 +109,7 @@ def register(subparsers) -> None:
     s.add_argument("--out", type=Path, default=None,
                    help="results table (default FLIGHT/results/track.csv)")
     s.add_argument("--tracker", default=None, help="camera vehicle (default: the first one)")
-    s.add_argument("--attitude", choices=("ahrs", "filter"), default="ahrs",
-                   help="attitude hint: the autopilot's ahrs0 (the paper's, default) or the "
-                        "tracker's own navigation filter without the camera")
+    _attitude(s)
     _common(s)
     s.set_defaults(func=cmd_track)
 
@@ -121,6 +125,7 @@ def register(subparsers) -> None:
                    help="folder of the table and plot (default FLIGHT/results)")
     s.add_argument("--tracker", default=None)
     s.add_argument("--no-plot", action="store_true", help="no PNG")
+    _attitude(s)
     _common(s)
     s.set_defaults(func=cmd_sweep)
 

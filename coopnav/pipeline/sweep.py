@@ -99,11 +99,13 @@ def _field_types() -> list[str]:
     return [f.type for f in dataclasses.fields(TrackerParams)]
 
 
-def sweep_inputs(flight_dir: str | os.PathLike, tracker: str | None = None):
-    """(FlightInputs, decoded frames) for repeated runs (unreadable frames are None)."""
+def sweep_inputs(flight_dir: str | os.PathLike, tracker: str | None = None,
+                 attitude: str = "ahrs"):
+    """(FlightInputs, decoded frames) for repeated runs (unreadable frames are None);
+    ``attitude`` as :func:`coopnav.pipeline.track.load_inputs`."""
     from coopnav.pipeline.track import load_inputs
 
-    inputs = load_inputs(flight_dir, tracker)
+    inputs = load_inputs(flight_dir, tracker, attitude=attitude)
     frames = []
     for i in range(inputs.n_frames):
         try:
@@ -116,7 +118,7 @@ def sweep_inputs(flight_dir: str | os.PathLike, tracker: str | None = None):
 def run_sweep(flight_dir: str | os.PathLike, spec: str, params=None, templates=None,
               mode: str = "detection", out_dir: str | os.PathLike | None = None, *,
               tracker: str | None = None, plot: bool = True, progress: bool = False,
-              _prepared=None) -> dict[str, Any]:
+              attitude: str = "ahrs", _prepared=None) -> dict[str, Any]:
     """Run the sweep and write its table (and plot).
 
     Parameters
@@ -134,6 +136,8 @@ def run_sweep(flight_dir: str | os.PathLike, spec: str, params=None, templates=N
     plot : bool
         Also write the PNG.
     progress : bool
+    attitude : {"ahrs", "filter"}
+        The attitude hint (:func:`coopnav.pipeline.track.load_inputs`).
 
     Returns
     -------
@@ -150,7 +154,8 @@ def run_sweep(flight_dir: str | os.PathLike, spec: str, params=None, templates=N
     name, values = parse_sweep(spec)
     base = params if params is not None else TrackerParams()
     selector = make_selector(templates)
-    inputs, frames = _prepared if _prepared is not None else sweep_inputs(flight_dir, tracker)
+    inputs, frames = (_prepared if _prepared is not None
+                      else sweep_inputs(flight_dir, tracker, attitude))
     rows = []
     it = values
     if progress:
@@ -171,7 +176,8 @@ def run_sweep(flight_dir: str | os.PathLike, spec: str, params=None, templates=N
         plot_sweep(rows, name, mode, png_path, title=f"{Path(flight_dir).name}")
     fa_min = min(r["FA_WD"] for r in rows)
     best = max((r for r in rows if r["FA_WD"] <= fa_min + 1e-12), key=lambda r: r["CD"])
-    return {"param": name, "mode": mode, "values": values, "rows": rows, "best": best["value"],
+    return {"param": name, "mode": mode, "attitude": inputs.attitude, "values": values,
+            "rows": rows, "best": best["value"],
             "csv": str(csv_path), "png": None if png_path is None else str(png_path),
             "flight": str(flight_dir)}
 

@@ -321,6 +321,10 @@ def test_cli_sweep_json(flights, tmp_path, capsys):
     res = json.loads(capsys.readouterr().out)
     assert rc == 0 and res["param"] == "W_v_det" and len(res["rows"]) == 2
     assert res["png"] is None and (tmp_path / "sweep_W_v_det.csv").exists()
+    assert res["attitude"] == "ahrs"
+    rc = main(["sweep", str(fl), "--param", "W_v_det=100", "--templates", str(db),
+               "--out", str(tmp_path), "--json", "--no-plot", "--attitude", "filter"])
+    assert rc == 0 and json.loads(capsys.readouterr().out)["attitude"] == "chief_filter"
 
 
 def test_identity_swaps_are_counted_and_scored_wd(tmp_path):
