@@ -283,6 +283,19 @@ class TrackerParams:
         98.24 %, WD 3.27 → 0 %). Measured on 28 flights (docs/vision.md §8.0.6): never worse
         on ft1; 0.01 let a near-tie pick the edge (ft1 7824 WD 0.5 → 3.8 %), and without the
         previous-frame condition a drifted prediction picked it (ft1 7832 WD 5.0 → 9.3 %).
+    det_widen : float
+        After ``det_widen_after`` consecutive detections that searched the stripe and found
+        nothing above τ_det, the detector searches a stripe ``det_widen`` times taller (same
+        template, same threshold; ``1`` = the paper's stripe only, beyond the paper). The
+        autopilot's tilt error after a turn puts the target 50–270 px off the hinted row, out
+        of the paper's 100 px stripe for tens of frames; the first search after a deletion
+        still uses the paper's stripe, where clutter has fewer chances to pass τ_det.
+        Measured (docs/vision.md §8.0.8): ft2 CD 80.2 → 86.4 % mean on four flights, ft1
+        7822 95.7 → 99.5 %, FA+WD unchanged within one frame, the real sequences identical.
+    det_widen_after : int
+        Number of consecutive failed searches (no match, below τ_det, at the border) after
+        which the detector widens its stripe (``det_widen``); an empty or off-image stripe
+        does not count. Reset by a detection and by a track deletion.
     det_memory : bool
         When a track is deleted, remember its last image template; the detector tries it
         besides the database template (the higher γmax wins, same threshold τ_det). After a
@@ -425,6 +438,8 @@ class TrackerParams:
     tm_out_outside_fov: bool = False
     det_templates: int = 2
     det_memory: bool = False
+    det_widen: float = 3.0
+    det_widen_after: int = 1
     tr_anchor: bool = False
     mf_verify_min: float = -1.0
     mf_verify_snr: float = 0.0
@@ -463,7 +478,7 @@ class TrackerParams:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} not in [-1, 1]")
         positive = ("W_v_det", "W_u_tr", "W_v_tr", "N_d", "n_BH", "target_span_m",
                     "target_aspect", "tm_cov_scale", "mf_cov_scale", "tau_pix", "mf_max_blob_frac",
-                    "det_candidates", "assoc_tol_px", "det_templates")
+                    "det_candidates", "assoc_tol_px", "det_templates", "det_widen_after")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be > 0")
@@ -476,6 +491,9 @@ class TrackerParams:
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")
+        if self.det_widen < 1.0:
+            raise ValueError(f"TrackerParams.det_widen: {self.det_widen} must be >= 1 (1 = the "
+                             "paper's stripe only)")
         if self.se_scale < 1.0:
             raise ValueError(f"TrackerParams.se_scale: {self.se_scale} must be >= 1 (the "
                              "element must not fit inside the target)")

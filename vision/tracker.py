@@ -265,7 +265,8 @@ class TrackState:
     (``RECENTER_SIGMA_PX``); with re-centring on, it is capped at deadband² + that.
     ``anchor`` is the template the track was detected (or started) with, at
     ``anchor_range_m``: drift-free, tried with ``tr_anchor`` when the track's own template
-    fails.
+    fails. ``n_det_fail`` counts consecutive detections that searched a stripe and found
+    nothing above τ_det (``det_widen``).
     """
 
     mode: str = "detect"
@@ -289,6 +290,7 @@ class TrackState:
     anchor_range_m: float = _NAN
     innov_rate: tuple = (0.0, 0.0)
     innov_rate_prev: tuple = (0.0, 0.0)
+    n_det_fail: int = 0
 
 
 @dataclass(frozen=True)
@@ -600,8 +602,13 @@ def _detect_prepare(state: TrackState, frame: _Frame, name: str, target: TargetI
         return state, _none(frame, name, "not_in_fov", "behind_camera", "DET:behind_camera",
                             u_pr, v_pr, range_m)
     H, W = frame.image.shape
+    # Beyond the paper (det_widen): after failed searches of the paper's stripe, a taller one
+    # (the autopilot's tilt error after a turn puts the target 50-270 px off the hinted row).
+    W_v = params.W_v_det
+    if params.det_widen > 1 and state.n_det_fail >= params.det_widen_after:
+        W_v = int(round(params.det_widen * params.W_v_det))
     try:
-        rows = stripe_rows(v_pr, params.W_v_det, H)
+        rows = stripe_rows(v_pr, W_v, H)
     except ValueError:
         rows = None
     if rows is None or rows.empty:
@@ -688,15 +695,16 @@ def _detect_finish(state: TrackState, frame: _Frame, name: str, job: _DetJob, m:
                    params: TrackerParams, note: str = "") -> tuple[TrackState, TrackResult]:
     """Accept or reject the chosen detection peak (decision point "Detection check")."""
     args = (job.u_pr, job.v_pr, job.range_m)
+    failed = replace(state, n_det_fail=state.n_det_fail + 1)  # a stripe was searched in vain
     if not m.ok:
         reason = _match_reason(m)
-        return state, _none(frame, name, job.out_status, reason, f"DET:{reason}{note}", *args)
+        return failed, _none(frame, name, job.out_status, reason, f"DET:{reason}{note}", *args)
     if not m.score > params.tau_det:
-        return state, _none(frame, name, job.out_status, "below_threshold",
-                            f"DET:below_threshold({m.score:.3f}){note}", *args, m.score)
+        return failed, _none(frame, name, job.out_status, "below_threshold",
+                             f"DET:below_threshold({m.score:.3f}){note}", *args, m.score)
     if m.at_image_border:
-        return state, _none(frame, name, job.out_status, "target_at_border",
-                            f"DET:target_at_border({m.score:.3f}){note}", *args, m.score)
+        return failed, _none(frame, name, job.out_status, "target_at_border",
+                             f"DET:target_at_border({m.score:.3f}){note}", *args, m.score)
     # Detected: the tracking template is cut from this image (paper Section 4.2, first line).
     tpl = job.tpl
     exp_wh = _expected_size(job.range_m, params, frame.camera)
