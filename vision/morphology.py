@@ -24,13 +24,18 @@ Steps (paper, with our choices in brackets):
    [Beyond the paper: with ``min_snr`` a candidate also needs its strongest response at
    ``min_snr`` σ above the background. On the simulated flights every wrong single
    candidate (clutter taken for the target when the target itself stayed below the
-   threshold) peaked below 13.5 σ, 95 % of the right ones above 11 σ.]
+   threshold) peaked below 13.5 σ, 95 % of the right ones above 11 σ. With ``split_frac``
+   a candidate too large is not discarded outright when its peak passes ``min_snr``: it is
+   cut again at ``μ + split_frac·(peak − μ)`` inside its own pixels and the parts are
+   judged by the same rules (a target merged with a cloud edge's fringe into one large
+   blob; dropping it left clutter elsewhere in the window as the "only" candidate).]
 4. Exactly one candidate → its centroid [intensity-weighted by the filter response above the
    background level, sub-pixel] is the target position; none → ``'mf_none'``; several →
    ``'mf_ambiguous'``. [The centroid is refined on a box of fixed size around it; when the
    candidate's strongest pixel lies outside that box, the box starts at that pixel instead:
    the candidate is then a target merged with a clutter fringe, whose centroid lies between
-   the two.]
+   the two. A part cut out of a too-large candidate is refined on its own pixels above the
+   cut.]
 
 Covariance (beyond the paper): the weighted centroid ``c = Σ wᵢxᵢ / Σ wᵢ`` moves by
 ``(xᵢ - c)/W`` per unit of noise on ``wᵢ``, so with white noise σₙ on the filtered image
@@ -375,6 +380,48 @@ def _stats(values: np.ndarray, stats: str, sigma_floor: float) -> tuple[float, f
     return mu, max(sigma, sigma_floor)
 
 
+def _split_oversize(F: np.ndarray, fg: np.ndarray, labels: np.ndarray, st: np.ndarray,
+                    counts: np.ndarray, n_lab: int, max_area: float, mu: float, sigma: float,
+                    min_snr: float, split_frac: float, merge_px: float):
+    """Cut every too-large merged blob again at a fraction of its own peak.
+
+    The parts get new labels (``n_lab`` upwards; the blob's other pixels keep its label,
+    returned in the set of split labels so the caller skips them); ``st`` and ``counts`` are
+    extended to match, and ``cuts`` maps each new label to its cut level (its centroid is
+    refined on the pixels above it: the fringe next to it must not pull it). Returns
+    ``(n_lab, labels, st, counts, split, cuts)``.
+    """
+    split, cuts = set(), {}
+    over = [lab for lab in range(1, n_lab) if counts[lab] > max_area]
+    if not over:
+        return n_lab, labels, st, counts, split, cuts
+    rows, extra = [st], []
+    for lab in over:
+        sel = labels == lab
+        peak = float(F[sel & fg].max())
+        if min_snr > 0 and (peak - mu) / sigma < min_snr:
+            continue  # the candidate rules would refuse every part of it
+        split.add(lab)
+        cut = mu + split_frac * (peak - mu)
+        core = sel & (cut < F)
+        c8 = core.astype(np.uint8)
+        if merge_px > 0:
+            dist = cv2.distanceTransform(np.uint8(1) - c8, cv2.DIST_L2, 3)
+            c8 = ((dist <= merge_px) & sel).astype(np.uint8)
+        n2, lab2, st2, _ = cv2.connectedComponentsWithStats(c8, connectivity=8)
+        for k in range(1, n2):
+            part = lab2 == k
+            labels[part] = n_lab
+            rows.append(st2[k : k + 1])
+            extra.append(int(np.count_nonzero(part & core)))  # its pixels above the cut
+            cuts[n_lab] = cut
+            n_lab += 1
+    if extra:
+        st = np.concatenate(rows, axis=0)
+        counts = np.concatenate([counts, np.asarray(extra, dtype=counts.dtype)])
+    return n_lab, labels, st, counts, split, cuts
+
+
 def morphological_detect(
     image: np.ndarray,
     center_bounds: tuple[float, float, float, float],
@@ -398,6 +445,7 @@ def morphological_detect(
     hat_shape: str = "rect",
     prefer_uv: tuple[float, float] | None = None,
     prefer_px: float = 0.0,
+    split_frac: float = 0.0,
 ) -> BlobResult:
     """Search one target by morphological filtering inside a window.
 
@@ -445,6 +493,13 @@ def morphological_detect(
     hat_shape : {'rect', 'lines'}
         Structuring element of step 1 (:func:`hat_filter`); ``'lines'`` also removes thin
         elongated clutter (:func:`line_hat_filter`).
+    split_frac : float
+        A merged blob larger than the maximum size whose peak passes ``min_snr`` is cut again
+        at ``μ + split_frac·(peak − μ)`` inside its own pixels, and the parts that then pass
+        the candidate rules are candidates (beyond the paper; 0: off, such a blob is
+        dropped). A target next to a cloud edge on a flat sky merges with the edge's fringe
+        at the eq. (6) threshold into one blob too large to be a target; dropping it left the
+        clutter elsewhere in the window as the "only" candidate (docs/vision.md §8.0.9).
 
     Returns
     -------
@@ -521,6 +576,11 @@ def morphological_detect(
     max_area = max(max_blob_frac * area_ref, min_area + 1)
     # Foreground pixels per merged label (the dilation ring is not evidence).
     counts = np.bincount(labels[fg], minlength=n_lab)
+    split, cuts = set(), {}
+    if split_frac > 0:
+        n_lab, labels, st, counts, split, cuts = _split_oversize(
+            F, fg, labels, st, counts, n_lab, max_area, mu, sigma, min_snr, split_frac,
+            merge_px)
     # Weighted centroids of every label, in one pass: weights = response above the background.
     wmap = np.maximum(F - mu, 0.0)
     if valid is not None:
@@ -535,7 +595,7 @@ def morphological_detect(
         np.maximum.at(peaks, labels[fg], F[fg])
     cands = []
     for lab in range(1, n_lab):
-        if not (min_area <= counts[lab] <= max_area) or wsum[lab] <= 0:
+        if not (min_area <= counts[lab] <= max_area) or wsum[lab] <= 0 or lab in split:
             continue
         if min_snr > 0 and (peaks[lab] - mu) / sigma < min_snr:
             continue
@@ -578,27 +638,35 @@ def morphological_detect(
     py, px = divmod(int(np.argmax(np.where(sel, F, -np.inf))), F.shape[1])
     if abs(px - cx) > bw2 or abs(py - cy) > bh2:
         cx, cy = float(px), float(py)
+    # A part cut out of a too-large blob (split_frac) is refined on its own pixels above
+    # the cut: the box around it still holds the fringe it was merged with.
+    mref = (sel & (cuts[lab] < F)) if lab in cuts else None
+    wref = wmap if mref is None else np.where(mref, wmap, 0.0)
     refined = None
     for _ in range(2):
         x0b, x1b = max(int(np.floor(cx - bw2)), 0), min(int(np.ceil(cx + bw2)), aw - 1)
         y0b, y1b = max(int(np.floor(cy - bh2)), 0), min(int(np.ceil(cy + bh2)), ah - 1)
-        wb = wmap[y0b : y1b + 1, x0b : x1b + 1]
+        wb = wref[y0b : y1b + 1, x0b : x1b + 1]
         Wt = float(wb.sum())
         if Wt <= 0:
             break
         xs = np.arange(x0b, x1b + 1, dtype=float)
         ys = np.arange(y0b, y1b + 1, dtype=float)
+        mb = None if mref is None else mref[y0b : y1b + 1, x0b : x1b + 1]
         cx = float((wb.sum(axis=0) @ xs) / Wt)
         cy = float((wb.sum(axis=1) @ ys) / Wt)
-        refined = (xs, ys, Wt)
+        refined = (xs, ys, Wt, mb)
     if refined is None:
         # No response in the box around the candidate's centroid (a ring-like blob, its
         # centre empty): not a compact target, and no centroid to refine.
         return _fail("mf_none", pol_used, 0, thr)
-    xs, ys, Wt = refined  # the last box with weights (a later empty one is not used)
+    xs, ys, Wt, mb = refined  # the last box with weights (a later empty one is not used)
     cu_l, cv_l = cx + a_u0, cy + a_v0
-    # Covariance of the weighted centroid under white noise on the weights.
+    # Covariance of the weighted centroid under white noise on the weights (on the pixels
+    # that carry weights).
     gx, gy = np.meshgrid(xs - cx, ys - cy)
+    if mb is not None:
+        gx, gy = gx * mb, gy * mb
     M = np.array([[np.sum(gx * gx), np.sum(gx * gy)], [np.sum(gx * gy), np.sum(gy * gy)]])
     M /= Wt * Wt
     raw = crop[ov : ov + ah, ou : ou + aw]

@@ -85,6 +85,18 @@ class TrackerParams:
         Minimum candidate size, px (also ``mf_min_blob_frac`` × the expected area).
     mf_min_blob_frac, mf_max_blob_frac : float
         Candidate size limits relative to the expected target area ``w·h``.
+    mf_split_frac : float
+        A merged candidate larger than ``mf_max_blob_frac`` whose peak passes ``mf_min_snr``
+        is cut again at ``μ_BH + mf_split_frac·(peak − μ_BH)`` inside its own pixels, and the
+        parts are judged by the same rules (beyond the paper; 0: such a blob is dropped, the
+        paper's size rule). A target next to a cloud edge or a sun-glare band on a flat sky
+        merges with the edge's fringe at the eq. (6) threshold into one blob 1–2.5× too
+        large; dropping it left a cloud smudge or a ridge bump elsewhere in the window as
+        the "only" candidate, a wrong fix with the target in plain view (ft1 7825 frame 163,
+        7836 frame 250). Measured on 28 fresh flights (docs/vision.md §8.0.9): CD +0.2 /
+        +0.2 / +1.1 points (ft1 / ft2 / ft3 means), FA+WD −0.04 / 0 / −0.22, ft1 with
+        FA+WD = 0 on 10 of 14 instead of 9; 0.3 gives the same, 0.7 less; the real
+        sequences are unchanged.
     bh_sigma_floor : float
         Lower bound on σ_BH, grey levels.
     mf_min_snr : float
@@ -404,6 +416,7 @@ class TrackerParams:
     mf_min_blob_px: int = 4
     mf_min_blob_frac: float = 0.1
     mf_max_blob_frac: float = 4.0
+    mf_split_frac: float = 0.5
     bh_sigma_floor: float = 1.0
     mf_min_snr: float = 12.0
     tm_prefilter: str = "hat"
@@ -491,6 +504,9 @@ class TrackerParams:
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")
+        if not 0.0 <= self.mf_split_frac < 1.0:
+            raise ValueError(f"TrackerParams.mf_split_frac: {self.mf_split_frac} not in [0, 1) "
+                             "(0 = off)")
         if self.det_widen < 1.0:
             raise ValueError(f"TrackerParams.det_widen: {self.det_widen} must be >= 1 (1 = the "
                              "paper's stripe only)")

@@ -685,7 +685,7 @@ def _det_confirm(frame: _Frame, job: _DetJob, params: TrackerParams, exclude, ex
         max_blob_frac=params.mf_max_blob_frac, sigma_floor=params.bh_sigma_floor,
         valid_mask=frame.valid_mask, cov_scale=params.mf_cov_scale,
         cov_floor_px=params.mf_cov_floor_px, exclude=exclude, min_snr=params.mf_min_snr,
-        hat_shape=params.hat_shape)
+        hat_shape=params.hat_shape, split_frac=params.mf_split_frac)
     if not b.ok or np.hypot(b.uv[0] - m.uv[0], b.uv[1] - m.uv[1]) > params.det_mf_agree_px:
         return None
     return m
@@ -1150,7 +1150,8 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                 sigma_floor=params.bh_sigma_floor, valid_mask=frame.valid_mask,
                 cov_scale=params.mf_cov_scale, cov_floor_px=params.mf_cov_floor_px,
                 exclude=exclude, min_snr=params.mf_min_snr, hat_shape=params.hat_shape,
-                prefer_uv=prefer, prefer_px=params.mf_tm_agree_px)
+                prefer_uv=prefer, prefer_px=params.mf_tm_agree_px,
+                split_frac=params.mf_split_frac)
             if b.ok and params.mf_gate_px > 0:
                 b = _mf_gate(b, u_pr, v_pr, params, steps)
             # (mf_verify_snr: a blob salient enough is taken without the resemblance test.)
