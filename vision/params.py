@@ -364,6 +364,15 @@ class TrackerParams:
         flights (§8.0.2 of docs/vision.md): FA+WD mean ft1 0.50 → 0.17 %, ft2 1.48 →
         1.11 %, ft3 1.09 → 0.83 %, CD +0.3 / +0.8 / +0.2 points, no flight lower; 15–21 px
         give the same.
+    tm_tie_g2 : float
+        A TM-inside match *within* ``tm_gate_px`` of the prediction is refused
+        (``TM_GATE:tie``; :func:`vision.tracker._tm_tie_gate`) when its ``tm_unique`` rival
+        scores at least this and the rival's grey-level NCC passes ``tm_gate_raw`` while the
+        match's does not (beyond the paper; 0 = off). A target flying just above a ridge:
+        when its own peak dipped below τ_tr,in, a bump of the skyline 12–15 px below it (terrain
+        where the template has sky) was the unique match. On 28 fresh flights (docs/vision.md
+        §8.0.10) it fired six times, five on wrong matches; ft1 FA+WD = 0 on 12 of 14 flights
+        instead of 10, nothing else changed; 0.85 the same, 0.75 one more wrong match refused.
     tm_gate_raw : float
         ``tm_gate_px``: least grey-level NCC of the template at the match for a far,
         non-distinct match to be kept (beyond the paper); 0.5, as ``tm_raw_min`` (0.4–0.6
@@ -461,6 +470,7 @@ class TrackerParams:
     mf_gate_px: float = 18.0
     mf_gate_snr: float = 20.0
     tm_gate_px: float = 18.0
+    tm_tie_g2: float = 0.8
     tm_gate_raw: float = 0.5
     tm_gate_g2: float = 0.6
     tm_gate_nofail: bool = False
@@ -499,8 +509,8 @@ class TrackerParams:
                         "mf_min_blob_frac", "bh_sigma_floor", "tm_cov_floor_px",
                         "mf_cov_floor_px", "recenter_max_px", "scale_tol", "recenter_deadband_px",
                         "assoc_memory_s", "mf_tm_agree_px", "det_mf_agree_px", "mf_verify_snr",
-                        "mf_gate_px", "mf_gate_snr", "tm_gate_px", "tm_gate_g2", "tr_innov_carry",
-                        "tm_resolve_margin")
+                        "mf_gate_px", "mf_gate_snr", "tm_gate_px", "tm_gate_g2", "tm_tie_g2",
+                        "tr_innov_carry", "tm_resolve_margin")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")

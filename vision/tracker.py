@@ -33,7 +33,8 @@ and a ``reason``; nothing in a frame's data raises. Reasons:
                            (``mf_gate_px``, ``mf_gate_snr``, :func:`_mf_gate`)
 ``tm_gated``               the TM-inside match is far from the prediction, not distinct and
                            unlike the template in grey levels (``tm_gate_px``, :func:`_tm_gate`;
-                           MF and TM-outside follow)
+                           MF and TM-outside follow), or near it but unlike the template while
+                           a near-tie rival is like it (``tm_tie_g2``, :func:`_tm_tie_gate`)
 ``tm_ambiguous``           a second NCC peak, beyond one target size from the best, also passes
                            the threshold (``tm_unique``: the template fits a ridge or a
                            look-alike as well as the target)
@@ -983,14 +984,19 @@ def _tm_gate(frame: _Frame, tpl: np.ndarray, m: MatchResult, u_pr: float, v_pr: 
     ``TM_IN:tm_gated(γ);TM_GATE:far(<d>px/<grey NCC>)``) and the chain goes on to the MF and
     TM-outside, as after any TM-inside failure (``tm_gate_nofail``: the refusal does not
     count towards ``N_d``). No gate without a finite prediction or with grey-level matching
-    (γ then is the grey-level NCC already).
+    (γ then is the grey-level NCC already). Within ``tm_gate_px`` only the near-tie check
+    :func:`_tm_tie_gate` applies (``tm_tie_g2``).
 
     Returns True when the match is refused.
     """
     if not (np.isfinite(u_pr) and np.isfinite(v_pr)):
         return False
     d = float(np.hypot(m.uv[0] - u_pr, m.uv[1] - v_pr))
-    if d <= params.tm_gate_px or _tm_filter(tpl, exp_wh, params)[0] is None:
+    if d <= params.tm_gate_px:
+        if params.tm_tie_g2 > 0 and m.score2 >= params.tm_tie_g2:
+            return _tm_tie_gate(frame, tpl, m, exp_wh, params, steps)
+        return False
+    if _tm_filter(tpl, exp_wh, params)[0] is None:
         return False
     if params.tm_gate_g2 > 0 and not m.score2 >= params.tm_gate_g2:
         return False
@@ -999,6 +1005,32 @@ def _tm_gate(frame: _Frame, tpl: np.ndarray, m: MatchResult, u_pr: float, v_pr: 
         return False
     steps.append(f"TM_IN:tm_gated({m.score:.3f})")
     steps.append(f"TM_GATE:far({d:.1f}px/{raw:.3f})")
+    return True
+
+
+def _tm_tie_gate(frame: _Frame, tpl, m: MatchResult, exp_wh, params: TrackerParams,
+                 steps: list) -> bool:
+    """``tm_tie_g2``: refuse a near TM-inside match whose rival is a near tie and, unlike
+    the match, resembles the template in grey levels (beyond the paper).
+
+    A target flying just above a ridge: the template (cut against sky) fits a dark bump of
+    the skyline 12–15 px below it in local contrast as well as the target, and when the
+    target's own peak dips just below τ_tr,in the bump is the unique match, within
+    ``tm_gate_px`` of a prediction that is itself ~10 px off. In grey levels the two differ:
+    the bump has terrain where the template has sky. Refused when the rival
+    (``MatchResult.uv2``) scores ≥ ``tm_tie_g2`` and its grey-level NCC passes
+    ``tm_gate_raw`` while the match's does not (``TM_GATE:tie(<grey NCC>/<rival's>)``).
+    """
+    if _tm_filter(tpl, exp_wh, params)[0] is None or not np.all(np.isfinite(m.uv2)):
+        return False
+    raw = grey_ncc_at(frame.image, tpl, m.uv_int)
+    if not (np.isfinite(raw) and raw < params.tm_gate_raw):
+        return False
+    raw2 = grey_ncc_at(frame.image, tpl, m.uv2)
+    if not (np.isfinite(raw2) and raw2 >= params.tm_gate_raw):
+        return False
+    steps.append(f"TM_IN:tm_gated({m.score:.3f})")
+    steps.append(f"TM_GATE:tie({raw:.3f}/{raw2:.3f})")
     return True
 
 

@@ -176,3 +176,48 @@ def test_gate_parameters():
         TrackerParams(tm_gate_raw=1.5)
     with pytest.raises(ValueError, match="tm_gate_g2"):
         TrackerParams(tm_gate_g2=-0.1)
+
+
+def _tie_scene():
+    """A target copy on sky at (40, 45) and, 14 px from the prediction's side, a copy of the
+    template's dark blob whose lower half is dark ground (a bump of a skyline) at (80, 45)."""
+    tpl = np.full((11, 15), 200, np.uint8)
+    cv2.circle(tpl, (7, 5), 3, 40, -1)
+    img = np.full((120, 160), 200, np.uint8)
+    img[40:51, 33:48] = tpl  # the target: grey-level NCC 1
+    img[40:51, 73:88] = tpl
+    img[46:, 60:110] = 40  # the ground under the bump: grey-level NCC < 0.5
+    return img, tpl
+
+
+def test_tie_gate_refuses_a_near_bump_whose_rival_looks_like_the_template():
+    img, tpl = _tie_scene()
+    bump, target = (80.0, 45.0), (40.0, 45.0)
+    exp_wh = (8.0, 5.0)
+    params = TrackerParams()
+    assert params.tm_tie_g2 == 0.8
+    m = MatchResult(True, 0.91, bump, bump, np.eye(2) * 0.01, -np.eye(2), False, 1, None,
+                    score2=0.85, uv2=target)
+    steps: list[str] = []
+    # 10 px from the prediction: inside tm_gate_px, where the far gate never looks.
+    assert not _tm_gate(_Frame(img), tpl, m, 70.0, 45.0, exp_wh, TrackerParams(tm_tie_g2=0.0),
+                        steps)
+    assert _tm_gate(_Frame(img), tpl, m, 70.0, 45.0, exp_wh, params, steps)
+    assert steps[0] == "TM_IN:tm_gated(0.910)" and steps[1].startswith("TM_GATE:tie(")
+    raw, raw2 = (float(x) for x in steps[1][len("TM_GATE:tie("):-1].split("/"))
+    assert raw < 0.5 <= raw2
+    steps = []
+    # The rival not a near tie, or the target itself the match (its rival the bump): kept.
+    m_far_rival = MatchResult(True, 0.91, bump, bump, np.eye(2) * 0.01, -np.eye(2), False, 1,
+                              None, score2=0.79, uv2=target)
+    assert not _tm_gate(_Frame(img), tpl, m_far_rival, 70.0, 45.0, exp_wh, params, steps)
+    m_target = MatchResult(True, 0.91, target, target, np.eye(2) * 0.01, -np.eye(2), False, 1,
+                           None, score2=0.85, uv2=bump)
+    assert not _tm_gate(_Frame(img), tpl, m_target, 45.0, 45.0, exp_wh, params, steps)
+    # A rival that does not look like the template either (both on the ground): kept.
+    img2 = img.copy()
+    img2[46:, 20:60] = 40
+    assert not _tm_gate(_Frame(img2), tpl, m, 70.0, 45.0, exp_wh, params, steps)
+    assert steps == []
+    with pytest.raises(ValueError, match="tm_tie_g2"):
+        TrackerParams(tm_tie_g2=-0.1)
