@@ -47,7 +47,7 @@ with Immerkær's Laplacian-difference operator; k calibrated on synthetic frames
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -101,6 +101,10 @@ class BlobResult:
     reason : str or None
         ``'mf_none'``, ``'mf_ambiguous'``, ``'target_at_border'`` (the single candidate touches
         the image edge, so its centroid is biased), ``'region_outside_image'``, ``'masked'``.
+    candidates_uv : tuple of (u, v)
+        With ``'mf_ambiguous'``: the candidates' weighted centroids, px (before the
+        refinement), so that a caller can pick one by another cue and search again with
+        ``prefer_uv``; empty otherwise.
     """
 
     ok: bool
@@ -112,6 +116,7 @@ class BlobResult:
     snr: float
     threshold: float
     reason: str | None = None
+    candidates_uv: tuple = ()
 
 
 def _fail(reason: str, polarity: str = "", n: int = 0, thr: float = float("nan")) -> BlobResult:
@@ -616,7 +621,8 @@ def morphological_detect(
         if len(near) == 1:
             cands = near
     if len(cands) > 1:
-        return _fail("mf_ambiguous", pol_used, len(cands), thr)
+        return replace(_fail("mf_ambiguous", pol_used, len(cands), thr),
+                       candidates_uv=tuple((float(c[1]), float(c[2])) for c in cands))
     lab, cu_l, cv_l = cands[0]
     x0, y0, bw, bh_ = st[lab, 0], st[lab, 1], st[lab, 2], st[lab, 3]
     if (x0 + a_u0 <= 0 or y0 + a_v0 <= 0 or x0 + a_u0 + bw - 1 >= W - 1

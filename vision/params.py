@@ -85,6 +85,14 @@ class TrackerParams:
         Minimum candidate size, px (also ``mf_min_blob_frac`` × the expected area).
     mf_min_blob_frac, mf_max_blob_frac : float
         Candidate size limits relative to the expected target area ``w·h``.
+    mf_grey_pick : float
+        With several MF candidates (``mf_ambiguous``) and the previous frame measured, the
+        only candidate whose grey-level NCC with the track's template is at least this is
+        taken (``MF_PICK:grey`` in the detail; beyond the paper; 0 = off, the default). The
+        rivals of a target above a ridge are bumps of the skyline, unlike the template in
+        grey levels. Measured on 44 fresh flights at 0.5 (docs/vision.md §8.0.11): CD +0.1 to
+        +3.9 points (means per preset), but FA+WD up on eight flights and beyond the
+        acceptance on three (ft1 7823 0 → 2.01 %): off.
     mf_split_frac : float
         A merged candidate larger than ``mf_max_blob_frac`` whose peak passes ``mf_min_snr``
         is cut again at ``μ_BH + mf_split_frac·(peak − μ_BH)`` inside its own pixels, and the
@@ -426,6 +434,7 @@ class TrackerParams:
     mf_min_blob_frac: float = 0.1
     mf_max_blob_frac: float = 4.0
     mf_split_frac: float = 0.5
+    mf_grey_pick: float = 0.0
     bh_sigma_floor: float = 1.0
     mf_min_snr: float = 12.0
     tm_prefilter: str = "hat"
@@ -496,7 +505,8 @@ class TrackerParams:
             elif kind == "str" and val not in _CHOICES[f.name]:
                 raise ValueError(f"TrackerParams.{f.name}: {val!r} not in {_CHOICES[f.name]}")
         for name in ("tau_det", "tau_tr_in", "tau_tr_out", "tau_upd", "tm_raw_min",
-                     "mf_tm_agree_min", "recenter_anchor_min", "mf_verify_min", "tm_gate_raw"):
+                     "mf_tm_agree_min", "recenter_anchor_min", "mf_verify_min", "tm_gate_raw",
+                     "mf_grey_pick"):
             if not -1.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} not in [-1, 1]")
         positive = ("W_v_det", "W_u_tr", "W_v_tr", "N_d", "n_BH", "target_span_m",

@@ -1008,6 +1008,22 @@ def _tm_gate(frame: _Frame, tpl: np.ndarray, m: MatchResult, u_pr: float, v_pr: 
     return True
 
 
+def _mf_grey_pick(frame: _Frame, tpl, cands_uv, params: TrackerParams, steps: list):
+    """``mf_grey_pick``: of several MF candidates, the only one whose grey levels resemble the
+    track's template (beyond the paper).
+
+    The MF's candidates are blobs of local contrast; a target flying just above a ridge or a
+    cloud bank has rivals on the edge below it (a bump of the skyline: terrain where the
+    template has sky). Returns the candidate's centroid when exactly one candidate has a
+    grey-level NCC (:func:`grey_ncc_at`) of at least ``mf_grey_pick`` with the template,
+    else None (``MF_PICK:grey(…)`` in the detail either way).
+    """
+    raws = [grey_ncc_at(frame.image, tpl, uv) for uv in cands_uv]
+    ok = [i for i, r in enumerate(raws) if np.isfinite(r) and r >= params.mf_grey_pick]
+    steps.append("MF_PICK:grey(" + "/".join(f"{r:.2f}" for r in raws) + ")")
+    return cands_uv[ok[0]] if len(ok) == 1 else None
+
+
 def _tm_tie_gate(frame: _Frame, tpl, m: MatchResult, exp_wh, params: TrackerParams,
                  steps: list) -> bool:
     """``tm_tie_g2``: refuse a near TM-inside match whose rival is a near tie and, unlike
@@ -1184,6 +1200,24 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                 exclude=exclude, min_snr=params.mf_min_snr, hat_shape=params.hat_shape,
                 prefer_uv=prefer, prefer_px=params.mf_tm_agree_px,
                 split_frac=params.mf_split_frac)
+            # (mf_grey_pick: only on a fresh prediction, the previous frame measured, as
+            # tm_resolve_margin: a coasting track's window holds clutter more often.)
+            if (not b.ok and b.reason == "mf_ambiguous" and params.mf_grey_pick > 0
+                    and state.n_fail == 0):
+                pick = _mf_grey_pick(frame, tpl, b.candidates_uv, params, steps)
+                if pick is not None:
+                    b = morphological_detect(
+                        frame.image, bounds, exp_wh, n_bh=params.n_BH,
+                        polarity=params.polarity, template=tpl, stats=params.bh_stats,
+                        se_scale=params.se_scale, merge_px=params.mf_merge_px,
+                        min_blob_px=params.mf_min_blob_px,
+                        min_blob_frac=params.mf_min_blob_frac,
+                        max_blob_frac=params.mf_max_blob_frac,
+                        sigma_floor=params.bh_sigma_floor, valid_mask=frame.valid_mask,
+                        cov_scale=params.mf_cov_scale, cov_floor_px=params.mf_cov_floor_px,
+                        exclude=exclude, min_snr=params.mf_min_snr,
+                        hat_shape=params.hat_shape, prefer_uv=pick, prefer_px=0.5,
+                        split_frac=params.mf_split_frac)
             if b.ok and params.mf_gate_px > 0:
                 b = _mf_gate(b, u_pr, v_pr, params, steps)
             # (mf_verify_snr: a blob salient enough is taken without the resemblance test.)

@@ -99,3 +99,44 @@ def test_tracker_mf_splits_a_target_merged_with_a_fringe():
     r = out[0.5]
     assert r.declared and r.method == "MF", r.detail
     assert np.hypot(r.u - uv[0], r.v - uv[1]) < 0.5, (r.u - uv[0], r.v - uv[1])
+
+
+def test_ambiguous_result_lists_the_candidates():
+    img = _scene(True)
+    r = morphological_detect(img, WIN, SIZE, polarity="dark", split_frac=0.5)
+    assert r.reason == "mf_ambiguous" and len(r.candidates_uv) == 2
+    near = sorted(r.candidates_uv, key=lambda c: np.hypot(c[0] - 60.0, c[1] - 50.0))
+    assert np.hypot(near[0][0] - 60.0, near[0][1] - 50.0) < 1.5
+    assert np.hypot(near[1][0] - 45.0, near[1][1] - 68.0) < 1.5
+    # Searching again with one of them preferred returns that one.
+    r2 = morphological_detect(img, WIN, SIZE, polarity="dark", split_frac=0.5,
+                              prefer_uv=near[1], prefer_px=0.5)
+    assert r2.ok and np.hypot(r2.uv[0] - 45.0, r2.uv[1] - 68.0) < 1.5
+    assert morphological_detect(_scene(False), WIN, SIZE, polarity="dark",
+                                split_frac=0.5).candidates_uv == ()
+
+
+def test_grey_pick_takes_the_only_candidate_like_the_template():
+    from vision.params import TrackerParams
+    from vision.tracker import _mf_grey_pick
+
+    class _Frame:
+        def __init__(self, image):
+            self.image = image
+
+    tpl = np.full((11, 15), 200, np.uint8)
+    tpl[4:7, 4:11] = 40
+    img = np.full((120, 160), 200, np.uint8)
+    img[40:51, 33:48] = tpl  # like the template, centre (40, 45)
+    img[40:51, 73:88] = tpl
+    img[46:, 60:110] = 40  # a skyline bump: terrain under it, centre (80, 45)
+    p = TrackerParams(mf_grey_pick=0.5)
+    steps: list[str] = []
+    assert _mf_grey_pick(_Frame(img), tpl, ((80.0, 45.0), (40.0, 45.0)), p, steps) == (40.0,
+                                                                                     45.0)
+    assert steps[0].startswith("MF_PICK:grey(")
+    img2 = img.copy()
+    img2[40:51, 113:128] = tpl  # a second look-alike on sky: no single pick
+    assert _mf_grey_pick(_Frame(img2), tpl, ((80.0, 45.0), (40.0, 45.0), (120.0, 45.0)), p,
+                         steps) is None
+    assert TrackerParams().mf_grey_pick == 0.0  # off by default (docs/vision.md §8.0.11)
