@@ -40,7 +40,9 @@ import hashlib
 import json
 import math
 import shutil
+import signal
 import sys
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
@@ -410,6 +412,18 @@ def run_campaign(preset: str, runs: int, out: str | Path | None = None, *, case:
         client, cluster = _client(workers, scheduler)
         futures = []
         bar = None
+        # Ctrl-C reaches the whole process group: the workers die with it, and a
+        # KeyboardInterrupt raised while the main thread is inside distributed's own calls can be
+        # swallowed there, after which the lost runs would end as "failed" and the campaign as
+        # if complete. Remember the signal and re-raise it once the cluster is closed.
+        interrupted = threading.Event()
+        prev_handler = None
+        if threading.current_thread() is threading.main_thread():
+            def _on_sigint(signum, frame):
+                interrupted.set()
+                raise KeyboardInterrupt
+
+            prev_handler = signal.signal(signal.SIGINT, _on_sigint)
         try:
             spec_d = asdict(spec)
             futures = [client.submit(run_one, spec_d, s, key, key=f"coopnav-mc-{key[:12]}-{s}", pure=False)
@@ -437,9 +451,15 @@ def run_campaign(preset: str, runs: int, out: str | Path | None = None, *, case:
                 bar.close()
             if futures:
                 client.cancel(futures)
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            try:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+            finally:
+                if prev_handler is not None:
+                    signal.signal(signal.SIGINT, prev_handler)
+        if interrupted.is_set():
+            raise KeyboardInterrupt  # the runs finished before it are on disk (atomic writes)
     results = [done[s] for s in seeds if s in done]
     agg = aggregate(spec.case, results) if results else aggregate(spec.case, [])
     out_d = {

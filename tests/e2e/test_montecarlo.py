@@ -85,6 +85,43 @@ def test_existing_scheduler_and_failed_runs(tmp_path, monkeypatch):
     assert sorted(_files(tmp_path / "f")) == [SEED0]
 
 
+def test_ctrl_c_swallowed_inside_distributed_still_interrupts(tmp_path, monkeypatch):
+    """A KeyboardInterrupt that a library call eats (distributed's waits may) must not turn
+    the interrupted campaign into a complete one: it is re-raised once the cluster is closed,
+    and every run that finished is on disk."""
+    import distributed
+    from distributed import LocalCluster
+
+    real_as_completed = distributed.as_completed
+
+    def swallowing(futures):
+        it = real_as_completed(futures)
+        while True:
+            try:
+                yield next(it)
+            except StopIteration:
+                return
+            except KeyboardInterrupt:  # the library eats Ctrl-C and goes on
+                continue
+
+    monkeypatch.setattr(distributed, "as_completed", swallowing)
+    real_run = mc.run_one
+
+    def run(spec, seed, key):
+        if seed == SEED0:
+            os.kill(os.getpid(), signal.SIGINT)
+        return real_run(spec, seed, key)
+
+    monkeypatch.setattr(mc, "run_one", run)
+    before = signal.getsignal(signal.SIGINT)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        with pytest.raises(KeyboardInterrupt):
+            run_campaign("ft1", 2, tmp_path / "k", duration_s=DURATION, seed0=SEED0,
+                         scheduler=cluster.scheduler_address, progress=False)
+    assert sorted(_files(tmp_path / "k")) == [SEED0, SEED0 + 1]
+    assert signal.getsignal(signal.SIGINT) is before  # the campaign's handler is gone
+
+
 def test_interrupted_cli_campaign_computes_only_missing_runs(tmp_path):
     out = tmp_path / "int"
     n = 12
