@@ -114,10 +114,10 @@ def test_ctrl_c_swallowed_inside_distributed_still_interrupts(tmp_path, monkeypa
 
     monkeypatch.setattr(mc, "run_one", run)
     before = signal.getsignal(signal.SIGINT)
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
-        with pytest.raises(KeyboardInterrupt):
-            run_campaign("ft1", 2, tmp_path / "k", duration_s=DURATION, seed0=SEED0,
-                         scheduler=cluster.scheduler_address, progress=False)
+    with (LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster,
+          pytest.raises(KeyboardInterrupt)):
+        run_campaign("ft1", 2, tmp_path / "k", duration_s=DURATION, seed0=SEED0,
+                     scheduler=cluster.scheduler_address, progress=False)
     assert sorted(_files(tmp_path / "k")) == [SEED0, SEED0 + 1]
     assert signal.getsignal(signal.SIGINT) is before  # the campaign's handler is gone
 
