@@ -678,15 +678,8 @@ def _det_confirm(frame: _Frame, job: _DetJob, params: TrackerParams, exclude, ex
         return None
     half_u = max(float(exp_wh[0]), 3.0)
     half_v = max(float(exp_wh[1]), 3.0)
-    b = morphological_detect(
-        frame.image, (m.uv[0] - half_u, m.uv[0] + half_u, m.uv[1] - half_v, m.uv[1] + half_v),
-        exp_wh, n_bh=params.n_BH, polarity=params.polarity, template=job.tpl,
-        stats=params.bh_stats, se_scale=params.se_scale, merge_px=params.mf_merge_px,
-        min_blob_px=params.mf_min_blob_px, min_blob_frac=params.mf_min_blob_frac,
-        max_blob_frac=params.mf_max_blob_frac, sigma_floor=params.bh_sigma_floor,
-        valid_mask=frame.valid_mask, cov_scale=params.mf_cov_scale,
-        cov_floor_px=params.mf_cov_floor_px, exclude=exclude, min_snr=params.mf_min_snr,
-        hat_shape=params.hat_shape, split_frac=params.mf_split_frac)
+    b = _mf_search(frame, (m.uv[0] - half_u, m.uv[0] + half_u, m.uv[1] - half_v,
+                           m.uv[1] + half_v), exp_wh, job.tpl, params, exclude)
     if not b.ok or np.hypot(b.uv[0] - m.uv[0], b.uv[1] - m.uv[1]) > params.det_mf_agree_px:
         return None
     return m
@@ -1008,6 +1001,21 @@ def _tm_gate(frame: _Frame, tpl: np.ndarray, m: MatchResult, u_pr: float, v_pr: 
     return True
 
 
+def _mf_search(frame: _Frame, bounds, exp_wh, tpl, params: TrackerParams, exclude=(),
+               prefer_uv=None, prefer_px: float = 0.0):
+    """:func:`vision.morphology.morphological_detect` in ``bounds`` with the tracker's MF
+    parameters (one place for the detection confirmation and the tracking chain)."""
+    return morphological_detect(
+        frame.image, bounds, exp_wh, n_bh=params.n_BH, polarity=params.polarity,
+        template=tpl, stats=params.bh_stats, se_scale=params.se_scale,
+        merge_px=params.mf_merge_px, min_blob_px=params.mf_min_blob_px,
+        min_blob_frac=params.mf_min_blob_frac, max_blob_frac=params.mf_max_blob_frac,
+        sigma_floor=params.bh_sigma_floor, valid_mask=frame.valid_mask,
+        cov_scale=params.mf_cov_scale, cov_floor_px=params.mf_cov_floor_px,
+        exclude=exclude, min_snr=params.mf_min_snr, hat_shape=params.hat_shape,
+        prefer_uv=prefer_uv, prefer_px=prefer_px, split_frac=params.mf_split_frac)
+
+
 def _mf_grey_pick(frame: _Frame, tpl, cands_uv, params: TrackerParams, steps: list):
     """``mf_grey_pick``: of several MF candidates, the only one whose grey levels resemble the
     track's template (beyond the paper).
@@ -1190,34 +1198,17 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
             if (m.ok and last_reason == "below_threshold" and not m.at_image_border
                     and m.score >= params.mf_tm_agree_min):
                 prefer = m.uv
-            b = morphological_detect(
-                frame.image, bounds, exp_wh, n_bh=params.n_BH, polarity=params.polarity,
-                template=tpl, stats=params.bh_stats, se_scale=params.se_scale,
-                merge_px=params.mf_merge_px, min_blob_px=params.mf_min_blob_px,
-                min_blob_frac=params.mf_min_blob_frac, max_blob_frac=params.mf_max_blob_frac,
-                sigma_floor=params.bh_sigma_floor, valid_mask=frame.valid_mask,
-                cov_scale=params.mf_cov_scale, cov_floor_px=params.mf_cov_floor_px,
-                exclude=exclude, min_snr=params.mf_min_snr, hat_shape=params.hat_shape,
-                prefer_uv=prefer, prefer_px=params.mf_tm_agree_px,
-                split_frac=params.mf_split_frac)
+            b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, prefer,
+                           params.mf_tm_agree_px)
             # (mf_grey_pick: only on a fresh prediction, the previous frame measured, as
             # tm_resolve_margin: a coasting track's window holds clutter more often.)
             if (not b.ok and b.reason == "mf_ambiguous" and params.mf_grey_pick > 0
                     and state.n_fail == 0):
                 pick = _mf_grey_pick(frame, tpl, b.candidates_uv, params, steps)
                 if pick is not None:
-                    b = morphological_detect(
-                        frame.image, bounds, exp_wh, n_bh=params.n_BH,
-                        polarity=params.polarity, template=tpl, stats=params.bh_stats,
-                        se_scale=params.se_scale, merge_px=params.mf_merge_px,
-                        min_blob_px=params.mf_min_blob_px,
-                        min_blob_frac=params.mf_min_blob_frac,
-                        max_blob_frac=params.mf_max_blob_frac,
-                        sigma_floor=params.bh_sigma_floor, valid_mask=frame.valid_mask,
-                        cov_scale=params.mf_cov_scale, cov_floor_px=params.mf_cov_floor_px,
-                        exclude=exclude, min_snr=params.mf_min_snr,
-                        hat_shape=params.hat_shape, prefer_uv=pick, prefer_px=0.5,
-                        split_frac=params.mf_split_frac)
+                    # The same search again, keeping the picked candidate (its centroid is
+                    # the one just computed: 0.5 px is only a tolerance).
+                    b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, pick, 0.5)
             if b.ok and params.mf_gate_px > 0:
                 b = _mf_gate(b, u_pr, v_pr, params, steps)
             # (mf_verify_snr: a blob salient enough is taken without the resemblance test.)
