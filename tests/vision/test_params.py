@@ -102,3 +102,14 @@ def test_round_trip_through_dict_and_strings():
     assert TrackerParams.from_mapping(p.to_dict()) == p
     items = [f"{k}={v}" for k, v in p.to_dict().items()]
     assert TrackerParams().replace_from_strings(items) == p
+
+
+def test_every_parameter_is_in_the_docs_table():
+    """docs/vision.md §3 lists every TrackerParams field (the `--set` reference)."""
+    from dataclasses import fields
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "vision.md").read_text(encoding="utf-8")
+    table = doc.split("## 3. Parameters")[1].split("\n## 4.")[0]
+    missing = [f.name for f in fields(TrackerParams) if f"`{f.name}`" not in table]
+    assert not missing, missing
