@@ -689,14 +689,15 @@ def _detect_finish(state: TrackState, frame: _Frame, name: str, job: _DetJob, m:
                    params: TrackerParams, note: str = "") -> tuple[TrackState, TrackResult]:
     """Accept or reject the chosen detection peak (decision point "Detection check")."""
     args = (job.u_pr, job.v_pr, job.range_m)
-    failed = replace(state, n_det_fail=state.n_det_fail + 1)  # a stripe was searched in vain
-    if not m.ok:
-        reason = _match_reason(m)
-        return failed, _none(frame, name, job.out_status, reason, f"DET:{reason}{note}", *args)
-    if not m.score > params.tau_det:
-        return failed, _none(frame, name, job.out_status, "below_threshold",
-                             f"DET:below_threshold({m.score:.3f}){note}", *args, m.score)
-    if m.at_image_border:
+    if not m.ok or not m.score > params.tau_det or m.at_image_border:
+        failed = replace(state, n_det_fail=state.n_det_fail + 1)  # a stripe searched in vain
+        if not m.ok:
+            reason = _match_reason(m)
+            return failed, _none(frame, name, job.out_status, reason, f"DET:{reason}{note}",
+                                 *args)
+        if not m.score > params.tau_det:
+            return failed, _none(frame, name, job.out_status, "below_threshold",
+                                 f"DET:below_threshold({m.score:.3f}){note}", *args, m.score)
         return failed, _none(frame, name, job.out_status, "target_at_border",
                              f"DET:target_at_border({m.score:.3f}){note}", *args, m.score)
     # Detected: the tracking template is cut from this image (paper Section 4.2, first line).
