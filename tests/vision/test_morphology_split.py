@@ -140,3 +140,5 @@ def test_grey_pick_takes_the_only_candidate_like_the_template():
     assert _mf_grey_pick(_Frame(img2), tpl, ((80.0, 45.0), (40.0, 45.0), (120.0, 45.0)), p,
                          steps) is None
     assert TrackerParams().mf_grey_pick == 0.0  # off by default (docs/vision.md §8.0.11)
+    with pytest.raises(ValueError, match="mf_grey_pick"):
+        TrackerParams(mf_grey_pick=1.5)
