@@ -344,15 +344,56 @@ def _pick_tracker(flight, tracker: str | None) -> str:
     raise ValueError(f"{flight.root}/flight.yaml: no vehicle has a cam0 sensor and targets")
 
 
-def own_navigation(flight, tracker: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+def _has_fix(flight, tracker: str) -> bool:
+    if "gnss0" not in flight.vehicle(tracker).sensors:
+        return False
+    return bool(np.asarray(flight.table(tracker, "gnss0/fix")["t_ns"]).size)
+
+
+def son_own_filter(flight, output_rate_hz: float | None = None):
+    """A son's own navigation without the camera: the son EKF's ``ins+prall`` estimates.
+
+    IMU, barometer, magnetometer, every pseudorange, shadow matching
+    (:func:`coopnav.estimation.son.run_son`), started from the father as that filter starts —
+    with the first frame's LOS to the father, which the front-end has not produced yet: that
+    one LOS comes from the labels (simulation), standing for a first detection. Seeded with
+    the flight's seed. ``load_inputs(attitude="filter")`` runs it once for both
+    :func:`filter_attitude` and :func:`own_navigation`.
+
+    Parameters
+    ----------
+    flight : coopnav.io.Flight
+    output_rate_hz : float, optional
+        Output rate, Hz (default: the son configuration's, 10 Hz).
+
+    Returns
+    -------
+    estimates
+        ``run_son(...).estimates``: ``t`` (M,) s, ``p_n``, ``v_n`` (M, 3), ``q_nb`` (M, 4), ...
+    """
+    from coopnav.estimation.son import SonConfig, run_son
+
+    seed = flight.meta.seed if flight.meta.seed is not None else 0
+    extra = {} if output_rate_hz is None else {"output_rate_hz": output_rate_hz}
+    return run_son(flight, SonConfig.from_name("ins+prall", los_seed=seed, init_seed=seed,
+                                               **extra)).estimates
+
+
+def own_navigation(flight, tracker: str, son_estimates=None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
     """The tracker's own antenna position and velocity for the hints.
 
     Its GNSS fixes (``gnss0/fix.csv``). A son that has none (the canyon: ≤ 3 satellites)
-    navigates with its own filter without the camera, as it would in flight: the son EKF's
-    ``ins+prall`` solution (IMU, barometer, magnetometer, every pseudorange, shadow matching;
-    :func:`coopnav.estimation.son.run_son`), started from the father as that filter starts —
-    with the first frame's LOS to the father, which the front-end has not produced yet: that
-    one LOS comes from the labels (simulation), standing for a first detection.
+    navigates with its own filter without the camera, as it would in flight
+    (:func:`son_own_filter`).
+
+    Parameters
+    ----------
+    flight : coopnav.io.Flight
+    tracker : str
+    son_estimates : optional
+        A son's :func:`son_own_filter` estimates already computed (any output rate); the
+        filter is run at 10 Hz when they are not given.
 
     Returns
     -------
@@ -363,19 +404,15 @@ def own_navigation(flight, tracker: str) -> tuple[np.ndarray, np.ndarray, np.nda
     """
     from coopnav.flightstats import fix_positions_n
 
-    if "gnss0" in flight.vehicle(tracker).sensors:
+    if _has_fix(flight, tracker):
         fix = flight.table(tracker, "gnss0/fix")
-        if np.asarray(fix["t_ns"]).size:
-            t_fix, p_fix = fix_positions_n(flight, tracker)
-            v_fix = np.stack([fix["v_n"], fix["v_e"], fix["v_d"]], -1).astype(float)
-            return np.asarray(t_fix, dtype=float), np.asarray(p_fix, dtype=float).reshape(-1, 3), v_fix, "fix"
+        t_fix, p_fix = fix_positions_n(flight, tracker)
+        v_fix = np.stack([fix["v_n"], fix["v_e"], fix["v_d"]], -1).astype(float)
+        return np.asarray(t_fix, dtype=float), np.asarray(p_fix, dtype=float).reshape(-1, 3), v_fix, "fix"
     if flight.vehicle(tracker).role == "son":
-        from coopnav.estimation.son import SonConfig, run_son
         from filters import so3
 
-        seed = flight.meta.seed if flight.meta.seed is not None else 0
-        run = run_son(flight, SonConfig.from_name("ins+prall", los_seed=seed, init_seed=seed))
-        est = run.estimates
+        est = son_estimates if son_estimates is not None else son_own_filter(flight)
         lever = np.asarray(flight.sensor_yaml(tracker, "gnss0")["antenna_lever_arm_b"], dtype=float)
         p_ant = est.p_n + np.einsum("nij,j->ni", so3.quat_to_dcm(est.q_nb), lever)
         return np.asarray(est.t, dtype=float), p_ant, np.asarray(est.v_n, dtype=float), "son_filter"
@@ -459,16 +496,18 @@ ATTITUDE_SOURCES = ("ahrs", "filter")
 FILTER_ATTITUDE_RATE_HZ = 50.0
 
 
-def filter_attitude(flight, tracker: str) -> tuple[np.ndarray, np.ndarray, str]:
+def filter_attitude(flight, tracker: str, son_estimates=None
+                    ) -> tuple[np.ndarray, np.ndarray, str]:
     """The tracker's attitude from its own navigation filter without the camera (beyond the
     paper's autopilot hint).
 
     A vehicle with GNSS fixes runs the chief EKF's ``gnss-ins-mag`` configuration (IMU, GNSS,
     magnetometer: :func:`coopnav.estimation.chief.run_chief`); a son without fixes its own
-    ``ins+prall`` filter (as :func:`own_navigation`). Both are causal: the estimate at an
-    output time uses the measurements received by then. The camera is not used, so the
-    front-end does not feed on its own output; an online system would use the full filter's
-    attitude (with the LOS), which is at least as good.
+    ``ins+prall`` filter (:func:`son_own_filter`; ``son_estimates``, when given, are that
+    filter's output at :data:`FILTER_ATTITUDE_RATE_HZ`, already computed). Both are causal:
+    the estimate at an output time uses the measurements received by then. The camera is
+    not used, so the front-end does not feed on its own output; an online system would use
+    the full filter's attitude (with the LOS), which is at least as good.
 
     Returns
     -------
@@ -483,16 +522,10 @@ def filter_attitude(flight, tracker: str) -> tuple[np.ndarray, np.ndarray, str]:
         The vehicle lacks what the filter needs (named by the filter's own checks).
     """
     vm = flight.vehicle(tracker)
-    has_fix = False
-    if "gnss0" in vm.sensors:
-        has_fix = bool(np.asarray(flight.table(tracker, "gnss0/fix")["t_ns"]).size)
+    has_fix = _has_fix(flight, tracker)
     if not has_fix and vm.role == "son":
-        from coopnav.estimation.son import SonConfig, run_son
-
-        seed = flight.meta.seed if flight.meta.seed is not None else 0
-        run = run_son(flight, SonConfig.from_name(
-            "ins+prall", los_seed=seed, init_seed=seed, output_rate_hz=FILTER_ATTITUDE_RATE_HZ))
-        est = run.estimates
+        est = son_estimates if son_estimates is not None else \
+            son_own_filter(flight, FILTER_ATTITUDE_RATE_HZ)
         t_ns = np.round(np.asarray(est.t, dtype=float) * 1e9).astype(np.int64)
         return t_ns, np.asarray(est.q_nb, dtype=float), "son_filter"
     if not has_fix:
@@ -592,15 +625,21 @@ def load_inputs(flight_dir: str | os.PathLike, tracker: str | None = None,
     q = np.stack([ahrs["q_w"], ahrs["q_x"], ahrs["q_y"], ahrs["q_z"]], -1)
     q_frames = attitude_at(ahrs["t_ns"], q, t_ns, ahrs_smooth_s)
     source = "ahrs"
+    son_est = None
     if attitude == "filter":
-        t_f, q_f, source = filter_attitude(flight, tracker)
+        if not _has_fix(flight, tracker) and flight.vehicle(tracker).role == "son":
+            # one son filter run for the attitude and the own position; the hints then
+            # read the own position at 50 Hz instead of 10 Hz (the same filter: its 10-Hz
+            # estimates are every fifth 50-Hz one), propagated over ≤ 0.02 s instead of 0.1 s
+            son_est = son_own_filter(flight, FILTER_ATTITUDE_RATE_HZ)
+        t_f, q_f, source = filter_attitude(flight, tracker, son_estimates=son_est)
         ok = t_ns >= t_f[0]  # before the filter starts: the autopilot's
         if ok.any():
             q_frames[ok] = attitude_at(t_f, q_f, t_ns[ok], 0.0)
     C_nb = so3.quat_to_dcm(q_frames)
     lab = flight.labels(tracker)
     rho, rate, in_fov, u_true, v_true, r_true = {}, {}, {}, {}, {}, {}
-    own = own_navigation(flight, tracker)
+    own = own_navigation(flight, tracker, son_estimates=son_est)
     for name in targets:
         rho[name], rate[name] = broadcast_relative_position(flight, tracker, name, t_ns,
                                                             max_hint_age_s, propagate, own)

@@ -158,3 +158,30 @@ def test_a_son_without_any_fix_takes_its_hints_from_its_own_filter(fl):
          for v, g in (("son", gs), ("father", gf))}
     err = np.linalg.norm(rho[ok] - (p["father"] - p["son"])[ok], axis=1)
     assert np.median(err) < 8.0  # a few metres at 80-130 m: well inside the detection stripe
+
+
+def test_the_filter_attitude_and_the_hints_of_a_son_come_from_one_filter_run(fl, monkeypatch):
+    # --attitude filter on a son without fixes: the attitude hint and the own position for the
+    # relative-position hint are read from the same 50-Hz ins+prall run, not from two runs
+    import coopnav.estimation.son as son_mod
+    from coopnav.pipeline.track import broadcast_relative_position, load_inputs, own_navigation
+
+    calls = []
+    real = son_mod.run_son
+
+    def counting(flight, config, *a, **k):
+        calls.append(config.output_rate_hz)
+        return real(flight, config, *a, **k)
+
+    monkeypatch.setattr(son_mod, "run_son", counting)
+    inputs = load_inputs(fl.root, tracker="son", attitude="filter")
+    assert inputs.attitude == "son_filter" and calls == [50.0]
+    # the 50-Hz own position gives the hints of the 10-Hz one to within centimetres
+    rho_10, _ = broadcast_relative_position(fl, "son", "father", inputs.t_ns,
+                                            own=own_navigation(fl, "son"))
+    assert calls == [50.0, 10.0]
+    ok = np.all(np.isfinite(rho_10), axis=1)
+    assert ok.mean() > 0.9
+    np.testing.assert_array_equal(ok, np.all(np.isfinite(inputs.rho_n["father"]), axis=1))
+    d = np.linalg.norm(inputs.rho_n["father"][ok] - rho_10[ok], axis=1)
+    assert d.max() < 0.1  # 3.5 cm at most on this flight
