@@ -381,6 +381,16 @@ class TrackerParams:
         where the template has sky) was the unique match. On 28 fresh flights (docs/vision.md
         §8.0.10) it fired six times, five on wrong matches; ft1 FA+WD = 0 on 12 of 14 flights
         instead of 10, nothing else changed; 0.85 the same, 0.75 one more wrong match refused.
+    tm_rival_px : float
+        When TM-inside is ambiguous or refused by its gate (``tm_gate_px``, ``tm_tie_g2``), the
+        previous frame was measured and the match's ``tm_unique`` rival lies within
+        ``tm_gate_px`` of the prediction and resembles the template in grey levels
+        (≥ ``tm_gate_raw``) while the match does not, the MF keeps the one candidate within
+        this radius of the rival, if there are several (``TM_RIVAL:(…)`` in the detail;
+        :func:`vision.tracker._grey_rival`; beyond the paper; 0 = off). Two cues, the local
+        contrast and the grey levels, agree on the rival; the MF measures it. On 60 fresh
+        flights (docs/vision.md §8.0.12) it fired 42 times: 39 MF picks, every one within
+        10 px of the truth; CD higher on 12 flights, lower on one.
     tm_gate_raw : float
         ``tm_gate_px``: least grey-level NCC of the template at the match for a far,
         non-distinct match to be kept (beyond the paper); 0.5, as ``tm_raw_min`` (0.4–0.6
@@ -480,6 +490,7 @@ class TrackerParams:
     mf_gate_snr: float = 20.0
     tm_gate_px: float = 18.0
     tm_tie_g2: float = 0.8
+    tm_rival_px: float = 3.0
     tm_gate_raw: float = 0.5
     tm_gate_g2: float = 0.6
     tm_gate_nofail: bool = False
@@ -520,6 +531,7 @@ class TrackerParams:
                         "mf_cov_floor_px", "recenter_max_px", "scale_tol", "recenter_deadband_px",
                         "assoc_memory_s", "mf_tm_agree_px", "det_mf_agree_px", "mf_verify_snr",
                         "mf_gate_px", "mf_gate_snr", "tm_gate_px", "tm_gate_g2", "tm_tie_g2",
+                        "tm_rival_px",
                         "tr_innov_carry", "tm_resolve_margin")
         for name in non_negative:
             if getattr(self, name) < 0:

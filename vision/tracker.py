@@ -1059,6 +1059,37 @@ def _tm_tie_gate(frame: _Frame, tpl, m: MatchResult, exp_wh, params: TrackerPara
     return True
 
 
+def _grey_rival(frame: _Frame, tpl, m: MatchResult, u_pr: float, v_pr: float, exp_wh,
+                params: TrackerParams, steps: list):
+    """``tm_rival_px``: the ``tm_unique`` rival of a refused TM-inside match, when the grey
+    levels point at it and not at the match (beyond the paper).
+
+    A target just above a ridge: the template, matched in local contrast, fits a bump of the
+    skyline below it about as well as the target — the match is ``tm_ambiguous``, or refused
+    by :func:`_tm_gate` (beyond ``tm_gate_px``, or the near tie of :func:`_tm_tie_gate`) — and
+    the MF finds both (``mf_ambiguous``). In grey levels they differ: the bump has terrain
+    where the template has sky. Returns the rival's position ``(u, v)`` when it lies within
+    ``tm_gate_px`` of the prediction, its grey-level NCC (:func:`grey_ncc_at`) is
+    ≥ ``tm_gate_raw`` and the match's is below it, else None (``TM_RIVAL:(<match's grey
+    NCC>/<rival's>)`` in the detail when it returns a position). The caller hands the position
+    to the MF as the candidate to keep (``prefer_uv``, radius ``tm_rival_px``).
+    """
+    if _tm_filter(tpl, exp_wh, params)[0] is None or not np.all(np.isfinite(m.uv2)):
+        return None
+    if not (np.isfinite(u_pr) and np.isfinite(v_pr)):
+        return None
+    if math.hypot(m.uv2[0] - u_pr, m.uv2[1] - v_pr) > params.tm_gate_px:
+        return None
+    raw = grey_ncc_at(frame.image, tpl, m.uv_int)
+    if not (np.isfinite(raw) and raw < params.tm_gate_raw):
+        return None
+    raw2 = grey_ncc_at(frame.image, tpl, m.uv2)
+    if not (np.isfinite(raw2) and raw2 >= params.tm_gate_raw):
+        return None
+    steps.append(f"TM_RIVAL:({raw:.2f}/{raw2:.2f})")
+    return (float(m.uv2[0]), float(m.uv2[1]))
+
+
 def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
            params: TrackerParams, exclude=()) -> tuple[TrackState, TrackResult]:
     steps: list[str] = []
@@ -1129,6 +1160,7 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
     gamma_in = _NAN
     tpl_cov = state.template_cov
     tm_gated = False
+    rival = None  # tm_rival_px: the grey-level-consistent rival of a refused match
     if bounds is not None:
         # ---- TM inside the window
         # No grey-level gate inside the window: the gate controls false alarms of the wide
@@ -1156,11 +1188,15 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
             # rule ("exactly one candidate") applied to the NCC.
             steps.append(f"TM_IN:tm_ambiguous({m.score:.3f}/{m.score2:.3f})")
             last_reason = "tm_ambiguous"
+            if params.tm_rival_px > 0 and state.n_fail == 0:
+                rival = _grey_rival(frame, tpl, m, u_pr, v_pr, exp_wh, params, steps)
         elif params.tm_gate_px > 0 and _tm_gate(frame, tpl, m, u_pr, v_pr, exp_wh, params,
                                                 steps):
             # Beyond the paper: far from the prediction and unlike the template in grey levels.
             last_reason = "tm_gated"
             tm_gated = True
+            if params.tm_rival_px > 0 and state.n_fail == 0:
+                rival = _grey_rival(frame, tpl, m, u_pr, v_pr, exp_wh, params, steps)
         else:
             steps.append(f"TM_IN:ok({m.score:.3f})")
             updated = False
@@ -1195,12 +1231,13 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
         if result is None:
             # Beyond the paper (mf_tm_agree_px): a TM-inside peak that missed τ_tr,in but is
             # not far below it picks one of several MF blobs, when exactly one lies on it.
-            prefer = None
+            prefer, prefer_px = None, params.mf_tm_agree_px
             if (m.ok and last_reason == "below_threshold" and not m.at_image_border
                     and m.score >= params.mf_tm_agree_min):
                 prefer = m.uv
-            b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, prefer,
-                           params.mf_tm_agree_px)
+            elif rival is not None:
+                prefer, prefer_px = rival, params.tm_rival_px
+            b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, prefer, prefer_px)
             # (mf_grey_pick: only on a fresh prediction, the previous frame measured, as
             # tm_resolve_margin: a coasting track's window holds clutter more often.)
             if (not b.ok and b.reason == "mf_ambiguous" and params.mf_grey_pick > 0

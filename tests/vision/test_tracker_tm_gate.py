@@ -16,6 +16,8 @@ contrast does), with a flatter dark blob 14 px above it (the second peak of the 
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -221,3 +223,74 @@ def test_tie_gate_refuses_a_near_bump_whose_rival_looks_like_the_template():
     assert steps == []
     with pytest.raises(ValueError, match="tm_tie_g2"):
         TrackerParams(tm_tie_g2=-0.1)
+
+
+def test_grey_rival_points_at_the_rival_only_when_the_grey_levels_do():
+    # tm_rival_px: the refused match is the bump (ground below it), its rival the target on sky
+    from vision.tracker import _grey_rival
+
+    img, tpl = _tie_scene()
+    bump, target = (80.0, 45.0), (40.0, 45.0)
+    exp_wh = (8.0, 5.0)
+    params = TrackerParams(tm_rival_px=3.0)
+    m = MatchResult(True, 0.91, bump, bump, np.eye(2) * 0.01, -np.eye(2), False, 1, None,
+                    score2=0.90, uv2=target)
+    steps: list[str] = []
+    assert _grey_rival(_Frame(img), tpl, m, 52.0, 45.0, exp_wh, params, steps) == target
+    raw, raw2 = (float(x) for x in steps[0][len("TM_RIVAL:("):-1].split("/"))
+    assert raw < 0.5 <= raw2
+    steps = []
+    # the rival farther than tm_gate_px from the prediction ...
+    assert _grey_rival(_Frame(img), tpl, m, 70.0, 45.0, exp_wh, params, steps) is None
+    # ... the match itself like the template (the target is the match, the bump the rival) ...
+    m_target = MatchResult(True, 0.91, target, target, np.eye(2) * 0.01, -np.eye(2), False, 1,
+                           None, score2=0.90, uv2=bump)
+    assert _grey_rival(_Frame(img), tpl, m_target, 52.0, 45.0, exp_wh, params, steps) is None
+    # ... a rival unlike the template too (both on the ground) ...
+    img2 = img.copy()
+    img2[46:, 20:60] = 40
+    assert _grey_rival(_Frame(img2), tpl, m, 52.0, 45.0, exp_wh, params, steps) is None
+    # ... no rival position, no prediction, or grey-level matching: no pick
+    m_none = MatchResult(True, 0.91, bump, bump, np.eye(2) * 0.01, -np.eye(2), False, 1, None,
+                         score2=float("nan"))
+    assert _grey_rival(_Frame(img), tpl, m_none, 52.0, 45.0, exp_wh, params, steps) is None
+    assert _grey_rival(_Frame(img), tpl, m, float("nan"), 45.0, exp_wh, params, steps) is None
+    assert _grey_rival(_Frame(img), tpl, m, 52.0, 45.0, exp_wh,
+                       TrackerParams(tm_rival_px=3.0, tm_prefilter="none"), steps) is None
+    assert steps == []
+    with pytest.raises(ValueError, match="tm_rival_px"):
+        TrackerParams(tm_rival_px=-1.0)
+
+
+def test_the_mf_measures_the_grey_consistent_rival_of_an_ambiguous_match(seq, monkeypatch):
+    # A target on sky and, 12 px below it, a bump of a skyline (the same blob with dark ground
+    # under its lower half). TM-inside is made ambiguous with the bump as its best peak (as on
+    # ft1 7824 at 250: 0.931 on the bump, 0.926 on the target); the MF then finds both blobs.
+    # With tm_rival_px (3 px, the default) the grey levels (sky around the target, as in the
+    # template) pick the target's blob; without it (0) the frame has no measurement.
+    import vision.tracker as trk
+
+    uv = seq["uv"][1, 0]
+    tgt = (float(uv[0]), float(uv[1]))
+    bump = (tgt[0] + 2.0, tgt[1] + 12.0)
+    rng = np.random.default_rng(3)
+    bg = background((480, 752), rng, 170.0, 0.0)
+    bg[int(round(bump[1])):, int(bump[0]) - 30:int(bump[0]) + 30] = 60.0  # the ground
+    wh = size_at(float(seq["range"][1, 0]))
+    img = compose(bg, [tgt, bump], rng, wh, contrast=-100.0, noise=2.0, as_uint8=True)
+    real = trk._match
+
+    def ambiguous(frame, tpl, bounds, params, exclude=(), exp_wh=None, gate=True):
+        m = real(frame, tpl, bounds, params, exclude, exp_wh, gate)
+        if gate or not m.ok:
+            return m
+        return dataclasses.replace(m, score=0.93, uv=bump, uv_int=(round(bump[0]), round(bump[1])),
+                                   score2=0.92, uv2=tgt)
+
+    monkeypatch.setattr(trk, "_match", ambiguous)
+    _, r0 = _second_frame(seq, TrackerParams(tm_rival_px=0.0), img)
+    assert not r0.declared and "TM_IN:tm_ambiguous" in r0.detail and "MF:mf_ambiguous(2)" in r0.detail
+    assert TrackerParams().tm_rival_px == 3.0
+    _, r = _second_frame(seq, TrackerParams(), img)
+    assert r.method == "MF" and "TM_RIVAL:(" in r.detail
+    assert np.hypot(r.u - tgt[0], r.v - tgt[1]) < 0.5
