@@ -31,6 +31,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "bh_stats": BH_STATS,
     "tm_prefilter": TM_PREFILTERS,
     "hat_shape": HAT_SHAPES,
+    "tr_hat_shape": ("same",) + tuple(HAT_SHAPES),
 }
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
@@ -143,7 +144,20 @@ class TrackerParams:
         clutter — a pole, a tower strut, a tree line's rim — that the rectangle keeps at full
         contrast next to or under the target. Set by ``coopnav track-sequence`` (ground-to-air
         footage, where the target crosses such structures); the simulated flights keep the
-        rectangle.
+        rectangle outside the tracking window (``tr_hat_shape``).
+    tr_hat_shape : {'lines', 'rect', 'same'}
+        Structuring element of the hat filter of the tracking-window template matches only
+        (TM-inside, and the checks of its eq. (7) updates: the re-centring on the anchor and
+        the distinctness test); ``'same'``: ``hat_shape`` (beyond the paper). ``'lines'``
+        (default): a target flying past tree lines, hillsides and cloud banks keeps its peak —
+        the horizontal and vertical rims of that clutter, which the rectangle's filter keeps
+        inside the template's window next to the target, are background for the lines — while
+        the wide searches (the detection stripe, TM-outside) and the MF keep the rectangle,
+        whose local contrast made fewer false detections there. On 60 fresh flights
+        (docs/vision.md §8.0.13): TM-inside measured 14 % more frames, CD +0.6 / +2.3 / +3.6
+        points (ft1 / ft2 / ft3 means), CD and FA+WD together on 51 of 60 flights instead of
+        47 (on 16 flights simulated afterwards 10 instead of 8), the ft1 pixel error std
+        ≤ 0.34 px on all 32 ft1 flights.
 
     Target model, sub-pixel, covariance (beyond the paper)
     ------------------------------------------------------
@@ -450,6 +464,7 @@ class TrackerParams:
     tm_prefilter: str = "hat"
     tm_raw_min: float = 0.5
     hat_shape: str = "rect"
+    tr_hat_shape: str = "lines"
     target_span_m: float = 0.8
     target_aspect: float = 0.67
     subpixel: str = "gaussian"

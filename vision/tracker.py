@@ -459,8 +459,9 @@ def _match_reason(m: MatchResult) -> str:
             "region_at_border": "target_at_border"}.get(m.reason or "", m.reason or "")
 
 
-def _tm_filter(tpl: np.ndarray, exp_wh, params: TrackerParams):
-    """``(hat, raw_min)`` arguments of the matcher for this template (``tm_prefilter``)."""
+def _tm_filter(tpl: np.ndarray, exp_wh, params: TrackerParams, window: bool = False):
+    """``(hat, raw_min)`` arguments of the matcher for this template (``tm_prefilter``);
+    ``window``: a tracking-window match (``tr_hat_shape``)."""
     if params.tm_prefilter == "none":
         return None, None
     pol = params.polarity
@@ -470,14 +471,21 @@ def _tm_filter(tpl: np.ndarray, exp_wh, params: TrackerParams):
         return None, None
     ks = structuring_element_size(exp_wh, params.se_scale)
     raw_min = params.tm_raw_min if params.tm_raw_min > -1.0 else None
-    if params.hat_shape != "rect":  # line elements (vision.morphology.line_hat_filter)
-        return (ks, pol, params.hat_shape), raw_min
+    shape = params.hat_shape
+    if window and params.tr_hat_shape != "same":
+        shape = params.tr_hat_shape
+    if shape != "rect":  # line elements (vision.morphology.line_hat_filter)
+        return (ks, pol, shape), raw_min
     return (ks, pol), raw_min
 
 
 def _match(frame: _Frame, tpl: np.ndarray, bounds, params: TrackerParams,
-           exclude=(), exp_wh=None, gate: bool = True) -> MatchResult:
-    hat, raw_min = (None, None) if exp_wh is None else _tm_filter(tpl, exp_wh, params)
+           exclude=(), exp_wh=None, gate: bool = True, window: bool | None = None
+           ) -> MatchResult:
+    # gate: the grey-level gate of the wide searches; window (default: not gate): a match in
+    # the tracking window (TM-inside and the checks of its updates: tr_hat_shape)
+    window = (not gate) if window is None else window
+    hat, raw_min = (None, None) if exp_wh is None else _tm_filter(tpl, exp_wh, params, window)
     if not gate:
         raw_min = None
     # Peaks below every threshold are rejected whatever their covariance: skip computing it.
@@ -671,7 +679,7 @@ def _det_confirm(frame: _Frame, job: _DetJob, params: TrackerParams, exclude, ex
     two target sizes around it, finds exactly one candidate, within ``det_mf_agree_px`` of
     the peak. Returns the peak's MatchResult, or None.
     """
-    m = _match(frame, job.tpl, job.bounds, params, exclude, exp_wh, gate=False)
+    m = _match(frame, job.tpl, job.bounds, params, exclude, exp_wh, gate=False, window=False)
     if not (m.ok and m.score > params.tau_det and not m.at_image_border):
         return None
     if np.isfinite(m.score2) and m.score2 > params.tau_det:  # NaN: nothing else searched
@@ -842,7 +850,8 @@ def _anchor_match(state: TrackState, frame: _Frame, bounds, range_m: float, exp_
     tag = "TM_IN_ANCHOR" if method == "TM_IN" else "TM_OUT_ANCHOR"
     tau = params.tau_tr_in if method == "TM_IN" else params.tau_tr_out
     a_tpl, a_range = _scaled(state.anchor, state.anchor_range_m, range_m, params)
-    m = _match(frame, a_tpl, bounds, params, exclude, exp_wh, gate=(method != "TM_IN"))
+    m = _match(frame, a_tpl, bounds, params, exclude, exp_wh, gate=(method != "TM_IN"),
+               window=(method == "TM_IN"))
     if not m.ok:
         r = _match_reason(m)
         steps.append(f"{tag}:{r}")

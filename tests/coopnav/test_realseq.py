@@ -31,6 +31,7 @@ from coopnav.pipeline.realseq import (
     truth_centres,
 )
 from vision.hints import predict_detection
+from vision.params import TrackerParams
 
 REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "antiuav-ir"
 W, H, N = 320, 256, 40
@@ -278,10 +279,16 @@ def test_replay_tracks_a_target_across_a_pole(tmp_path, bright):
     assert m["params"]["hat_shape"] == "lines" and m["params"]["tr_anchor"] is True
     assert m["params"]["polarity"] == ("bright" if bright else "dark")
     assert m["CD"] == 100.0 and m["FA_WD"] == 0.0
-    # The paper's settings (rectangle, no anchor, 50 px window) lose it on the pole.
-    _, m0 = run_sequence(d, gt, seed=1, mask_top=40, replay_defaults=False)
+    # The paper's settings (rectangle everywhere, no anchor, 50 px window) lose it on the
+    # pole ...
+    _, m0 = run_sequence(d, gt, seed=1, mask_top=40, replay_defaults=False,
+                         params=TrackerParams(tr_hat_shape="rect"))
     assert m0["params"]["hat_shape"] == "rect" and m0["params"]["W_v_tr"] == 50
     assert m0["CD"] < 97.0
+    # ... the tracker's defaults, whose TM-inside uses line elements (tr_hat_shape), do not
+    _, m1 = run_sequence(d, gt, seed=1, mask_top=40, replay_defaults=False)
+    assert m1["params"]["hat_shape"] == "rect" and TrackerParams().tr_hat_shape == "lines"
+    assert m1["CD"] == 100.0 and m1["FA_WD"] == 0.0
 
 
 def test_cli_track_sequence(seq, capsys):

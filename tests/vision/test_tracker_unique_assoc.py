@@ -134,13 +134,19 @@ def test_the_ambiguity_stays_when_the_prediction_favours_the_rival_or_has_coaste
     assert "TM_IN:tm_ambiguous(" in r.detail and "resolved" not in r.detail
 
 
-def test_an_update_on_a_ridge_is_refused():
-    """A template dominated by a dark line (a horizon, a wire) matches all along it."""
+@pytest.mark.parametrize("shape", ["rect", "lines"])
+def test_an_update_on_a_ridge_is_refused(shape):
+    """A template dominated by a dark line (a horizon, a wire) matches all along it.
+
+    In the rectangle's local contrast the line is as strong as the target; the line
+    elements of ``tr_hat_shape='lines'`` (the default) make a horizontal line background,
+    so the cut is the faint target alone, distinct, and TM-inside cannot slide along the
+    line either (both use the window's shape)."""
     from vision.template import update_template
     from vision.tracker import _distinct_update, _make_frame
 
     rng = np.random.default_rng(4)
-    params = TrackerParams()
+    params = TrackerParams(tr_hat_shape=shape)
     bounds = (300.0, 349.0, 215.0, 264.0)
     exp_wh = (10.0, 6.7)
     bg = background((480, 752), rng, 170.0, 0.0)
@@ -150,7 +156,7 @@ def test_an_update_on_a_ridge_is_refused():
     # A strong target off the line: the cut is the target.
     clean = compose(background((480, 752), rng, 170.0, 0.0), [(325.0, 239.0)], rng, exp_wh,
                     contrast=-100.0, noise=1.0)
-    for img, distinct in ((ridge, False), (clean, True)):
+    for img, distinct in ((ridge, shape == "lines"), (clean, True)):
         frame = _make_frame(1.0, img, CAM, C_BC, np.eye(3), None)
         upd = update_template(frame.image, (325.0, 239.0), (17, 13), exp_wh, "none")
         assert upd.ok
