@@ -1055,17 +1055,28 @@ def _tm_tie_gate(frame: _Frame, tpl, m: MatchResult, exp_wh, params: TrackerPara
     (``MatchResult.uv2``) scores ≥ ``tm_tie_g2`` and its grey-level NCC passes
     ``tm_gate_raw`` while the match's does not (``TM_GATE:tie(<grey NCC>/<rival's>)``).
     """
-    if _tm_filter(tpl, exp_wh, params)[0] is None or not np.all(np.isfinite(m.uv2)):
-        return False
-    raw = grey_ncc_at(frame.image, tpl, m.uv_int)
-    if not (np.isfinite(raw) and raw < params.tm_gate_raw):
-        return False
-    raw2 = grey_ncc_at(frame.image, tpl, m.uv2)
-    if not (np.isfinite(raw2) and raw2 >= params.tm_gate_raw):
+    grey = _grey_points_at_rival(frame, tpl, m, exp_wh, params)
+    if grey is None:
         return False
     steps.append(f"TM_IN:tm_gated({m.score:.3f})")
-    steps.append(f"TM_GATE:tie({raw:.3f}/{raw2:.3f})")
+    steps.append(f"TM_GATE:tie({grey[0]:.3f}/{grey[1]:.3f})")
     return True
+
+
+def _grey_points_at_rival(frame: _Frame, tpl, m: MatchResult, exp_wh,
+                          params: TrackerParams) -> tuple[float, float] | None:
+    """The grey-level NCCs ``(match, rival)`` (:func:`grey_ncc_at`) when the match's is below
+    ``tm_gate_raw`` and its ``tm_unique`` rival's passes it, else None; None too without a
+    rival position or when γ is a grey-level NCC already (no local-contrast prefilter)."""
+    if _tm_filter(tpl, exp_wh, params)[0] is None or not np.all(np.isfinite(m.uv2)):
+        return None
+    raw = grey_ncc_at(frame.image, tpl, m.uv_int)
+    if not (np.isfinite(raw) and raw < params.tm_gate_raw):
+        return None
+    raw2 = grey_ncc_at(frame.image, tpl, m.uv2)
+    if not (np.isfinite(raw2) and raw2 >= params.tm_gate_raw):
+        return None
+    return raw, raw2
 
 
 def _grey_rival(frame: _Frame, tpl, m: MatchResult, u_pr: float, v_pr: float, exp_wh,
@@ -1083,19 +1094,14 @@ def _grey_rival(frame: _Frame, tpl, m: MatchResult, u_pr: float, v_pr: float, ex
     NCC>/<rival's>)`` in the detail when it returns a position). The caller hands the position
     to the MF as the candidate to keep (``prefer_uv``, radius ``tm_rival_px``).
     """
-    if _tm_filter(tpl, exp_wh, params)[0] is None or not np.all(np.isfinite(m.uv2)):
-        return None
-    if not (np.isfinite(u_pr) and np.isfinite(v_pr)):
+    if not (np.isfinite(u_pr) and np.isfinite(v_pr) and np.all(np.isfinite(m.uv2))):
         return None
     if math.hypot(m.uv2[0] - u_pr, m.uv2[1] - v_pr) > params.tm_gate_px:
         return None
-    raw = grey_ncc_at(frame.image, tpl, m.uv_int)
-    if not (np.isfinite(raw) and raw < params.tm_gate_raw):
+    grey = _grey_points_at_rival(frame, tpl, m, exp_wh, params)
+    if grey is None:
         return None
-    raw2 = grey_ncc_at(frame.image, tpl, m.uv2)
-    if not (np.isfinite(raw2) and raw2 >= params.tm_gate_raw):
-        return None
-    steps.append(f"TM_RIVAL:({raw:.2f}/{raw2:.2f})")
+    steps.append(f"TM_RIVAL:({grey[0]:.2f}/{grey[1]:.2f})")
     return (float(m.uv2[0]), float(m.uv2[1]))
 
 
