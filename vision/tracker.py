@@ -1203,15 +1203,11 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
             # rule ("exactly one candidate") applied to the NCC.
             steps.append(f"TM_IN:tm_ambiguous({m.score:.3f}/{m.score2:.3f})")
             last_reason = "tm_ambiguous"
-            if params.tm_rival_px > 0 and state.n_fail == 0:
-                rival = _grey_rival(frame, tpl, m, u_pr, v_pr, exp_wh, params, steps)
         elif params.tm_gate_px > 0 and _tm_gate(frame, tpl, m, u_pr, v_pr, exp_wh, params,
                                                 steps):
             # Beyond the paper: far from the prediction and unlike the template in grey levels.
             last_reason = "tm_gated"
             tm_gated = True
-            if params.tm_rival_px > 0 and state.n_fail == 0:
-                rival = _grey_rival(frame, tpl, m, u_pr, v_pr, exp_wh, params, steps)
         else:
             steps.append(f"TM_IN:ok({m.score:.3f})")
             updated = False
@@ -1235,6 +1231,11 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                     tpl, tpl_range = upd.template, range_m
                     tpl_cov = ref_cov
             result = ("TM_IN", m.uv, cov, m.score, _NAN, updated, new_src, new_src_range)
+        # ---- beyond the paper (tm_rival_px): a refused match whose rival the grey levels
+        #      point at, on a fresh prediction (as tm_resolve_margin)
+        if (params.tm_rival_px > 0 and state.n_fail == 0
+                and last_reason in ("tm_ambiguous", "tm_gated")):
+            rival = _grey_rival(frame, tpl, m, u_pr, v_pr, exp_wh, params, steps)
         # ---- beyond the paper (tr_anchor): the track's first template in the same window
         if (result is None and not structural and params.tr_anchor
                 and state.anchor is not None):
