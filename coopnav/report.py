@@ -147,14 +147,15 @@ def _vision_tables(m: Mapping) -> dict:
         "table7": {k: m[k] for k in ("err_u_mean_px", "err_u_std_px", "err_v_mean_px", "err_v_std_px")},
         "table8": m["table8"],
         "frames": m["frames"], "n_in": m["n_in"], "n_out": m["n_out"],
+        **({"by_background": m["by_background"]} if m.get("by_background") else {}),
     }
 
 
 def _vision_from_csv(flight_dir: Path) -> dict:
     """Per-target metrics and Figure 16 data from ``results/track.csv`` and the labels."""
     from coopnav.pipeline.run import jsonable
-    from coopnav.pipeline.track import load_inputs, read_track_csv
-    from vision.metrics import evaluate_arrays
+    from coopnav.pipeline.track import BACKGROUND_ORDER, background_groups, load_inputs, read_track_csv
+    from vision.metrics import class_breakdown, evaluate_arrays
     from vision.params import TrackerParams
 
     inputs = load_inputs(flight_dir)
@@ -175,6 +176,9 @@ def _vision_from_csv(flight_dir: Path) -> dict:
         m = evaluate_arrays(declared, method, u, v, inputs.in_fov[name], inputs.u_true[name],
                             inputs.v_true[name], n_upd, tau_pix)
         d = jsonable(m.to_dict())
+        group = background_groups(inputs, name)
+        if group is not None:
+            d["by_background"] = class_breakdown(m.classes, group, BACKGROUND_ORDER)
         ok = declared & inputs.in_fov[name]
         out[name] = {
             "metrics": d,
@@ -632,6 +636,12 @@ def _section_vision(doc: _Doc, f: dict, js: dict) -> None:
             doc.add(_table(["declared frames", "DET", "TM IN", "TM OUT", "MF"],
                            [[f"{a8['n']} frames", a8["DET"], a8["TM_IN"], a8["TM_OUT"], a8["MF"]]], left=1))
             doc.add(_table(["target declared out", "MD", "CD"], [[f"{d8['n']} frames", d8["MD"], d8["CD"]]], left=1))
+            if t.get("by_background"):
+                doc.add("<p>By background (what lies behind the target in the labels; <i>absent</i>: the target "
+                        "out of view or hidden) — percent of that row's frames</p>")
+                doc.add(_table(["background", "frames", "CD (%)", "MD (%)", "FA (%)", "WD (%)"],
+                               [[g, r["frames"], r["CD"], r["MD"], r["FA"], r["WD"]]
+                                for g, r in t["by_background"].items()], left=1))
             doc.figure(name, f"fig16_accuracy_{tgt}", _fig16(v["fig16"], f"Fig. 16 — target detection accuracy, {tgt}",
                                                              TrackerParams().tau_pix),
                        "Figure 16 counterpart: truth − estimate of the declared target positions (CD green, "

@@ -45,6 +45,7 @@ __all__ = [
     "DECLARING_METHODS",
     "PredictionErrorStats",
     "VisionMetrics",
+    "class_breakdown",
     "classify",
     "error_stats",
     "evaluate",
@@ -152,6 +153,48 @@ def error_stats(u, v, u_ref, v_ref, mask=None) -> dict[str, float]:
     mu_v, sd_v = _mean_std(dv)
     return {"n": int(du.size), "err_u_mean_px": mu_u, "err_u_std_px": sd_u,
             "err_v_mean_px": mu_v, "err_v_std_px": sd_v}
+
+
+def class_breakdown(classes, groups, order: Sequence[str] = ()) -> dict[str, dict]:
+    """The four classes within each group of frames (e.g. by what lies behind the target).
+
+    The paper reports CD, MD, FA and WD over a whole sequence; where the frames fall apart by
+    some property — the background behind the target in ``labels/`` (sky, cloud, terrain,
+    saturated; ``none`` when it is not visible) — the same classes *within each group* show
+    where a tracker's failures come from.
+
+    Parameters
+    ----------
+    classes : array_like of str, shape (N,)
+        Class of every frame (:func:`classify`, :attr:`VisionMetrics.classes`).
+    groups : array_like, shape (N,)
+        Group of every frame (converted to str).
+    order : sequence of str
+        Groups to list first, in this order (those that occur); the others follow in order of
+        first appearance.
+
+    Returns
+    -------
+    dict
+        ``{group: {"frames": n, "CD": %, "MD": %, "FA": %, "WD": %}}``, percentages of that
+        group's ``n`` frames; only groups that occur.
+    """
+    cls = np.asarray(classes).astype(str)
+    grp = np.asarray(groups).astype(str)
+    if cls.ndim != 1:
+        raise ValueError(f"classes: expected a 1-D array, got shape {cls.shape}")
+    if grp.shape != cls.shape:
+        raise ValueError(f"groups: expected shape {cls.shape}, got {grp.shape}")
+    unknown = set(cls.tolist()) - set(CLASSES)
+    if unknown:
+        raise ValueError(f"classes: {sorted(unknown)} not in {CLASSES}")
+    out: dict[str, dict] = {}
+    seen = dict.fromkeys(grp.tolist())  # first-appearance order
+    for g in [o for o in order if o in seen] + [g for g in seen if g not in order]:
+        sel = cls[grp == g]
+        n = int(sel.size)
+        out[g] = {"frames": n, **{c: _pct(int((sel == c).sum()), n) for c in CLASSES}}
+    return out
 
 
 @dataclass(frozen=True)

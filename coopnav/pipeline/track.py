@@ -71,6 +71,8 @@ __all__ = [
     "DatabaseSelector",
     "FlightInputs",
     "attitude_at",
+    "BACKGROUND_ORDER",
+    "background_groups",
     "broadcast_relative_position",
     "identity_swaps",
     "load_inputs",
@@ -307,6 +309,9 @@ class FlightInputs:
     attitude : str
         Where ``C_nb`` comes from (:data:`ATTITUDE_SOURCES`; ``filter`` records the filter:
         ``chief_filter`` or ``son_filter``).
+    background : dict name → ndarray of str, shape (N,), or None
+        What lies behind the target in each frame, from the labels (sky, cloud, terrain,
+        saturated; ``none`` when it is not visible); None when the truth has no such column.
     """
 
     root: Path
@@ -325,6 +330,7 @@ class FlightInputs:
     read_frame: Callable[[int], np.ndarray] = field(repr=False)
     rate_hz: float = 1.0
     attitude: str = "ahrs"
+    background: Mapping[str, np.ndarray] | None = None
 
     @property
     def n_frames(self) -> int:
@@ -638,7 +644,7 @@ def load_inputs(flight_dir: str | os.PathLike, tracker: str | None = None,
             q_frames[ok] = attitude_at(t_f, q_f, t_ns[ok], 0.0)
     C_nb = so3.quat_to_dcm(q_frames)
     lab = flight.labels(tracker)
-    rho, rate, in_fov, u_true, v_true, r_true = {}, {}, {}, {}, {}, {}
+    rho, rate, in_fov, u_true, v_true, r_true, bg = {}, {}, {}, {}, {}, {}, {}
     own = own_navigation(flight, tracker, son_estimates=son_est)
     for name in targets:
         rho[name], rate[name] = broadcast_relative_position(flight, tracker, name, t_ns,
@@ -658,13 +664,14 @@ def load_inputs(flight_dir: str | os.PathLike, tracker: str | None = None,
         fov = np.asarray(lab["in_fov"])[sel][kk].astype(bool) & np.isfinite(u) & np.isfinite(v)
         in_fov[name], u_true[name], v_true[name] = fov, u, v
         r_true[name] = np.asarray(lab["range"], float)[sel][kk]
+        bg[name] = np.asarray(lab["background"]).astype(str)[sel][kk]
 
     def read(i: int) -> np.ndarray:
         return flight.read_frame(tracker, int(t_ns[i]))
 
     return FlightInputs(Path(flight_dir), tracker, targets, t_ns, camera, C_bc, C_nb, rho,
                         rate, in_fov, u_true, v_true, r_true, read,
-                        float(cam_yaml.get("rate_hz", 1.0) or 1.0), source)
+                        float(cam_yaml.get("rate_hz", 1.0) or 1.0), source, bg)
 
 
 # ------------------------------------------------------------------------------ running
@@ -817,6 +824,26 @@ def identity_swaps(results: Sequence, name: str, inputs: FlightInputs,
     return out
 
 
+#: Row order of ``by_background``: the labels' backgrounds (coopnav.io.schema.BACKGROUNDS),
+#: then the frames where the target counts as absent.
+BACKGROUND_ORDER = ("sky", "cloud", "terrain", "saturated", "none", "absent")
+
+
+def background_groups(inputs: FlightInputs, name: str) -> np.ndarray | None:
+    """The group of every frame for ``by_background``: the label's background where the
+    target counts as present (``in_fov``), ``absent`` where it does not (scored CD when
+    declared out, FA otherwise); None without backgrounds in the truth.
+
+    Returns
+    -------
+    ndarray of str, shape (N,), or None
+    """
+    if inputs.background is None or name not in inputs.background:
+        return None
+    bg = np.asarray(inputs.background[name]).astype(str)
+    return np.where(np.asarray(inputs.in_fov[name], bool), bg, "absent")
+
+
 def summarize(inputs: FlightInputs, results: Mapping[str, list], seconds: float,
               params=None, wall_seconds: float | None = None) -> dict[str, Any]:
     """The metrics JSON of ``coopnav track`` (keys documented in docs/vision.md).
@@ -824,12 +851,13 @@ def summarize(inputs: FlightInputs, results: Mapping[str, list], seconds: float,
     With one target the top-level figures are that target's; with several they are pooled
     over all (frame, target) pairs and ``targets`` holds each one's.
     """
-    from vision.metrics import evaluate, evaluate_arrays, prediction_error_stats
+    from vision.metrics import class_breakdown, evaluate, evaluate_arrays, prediction_error_stats
     from vision.params import TrackerParams
 
     params = params if params is not None else TrackerParams()
     per: dict[str, Any] = {}
     pooled = {k: [] for k in ("declared", "method", "u", "v", "in_fov", "ut", "vt")}
+    groups = []
     n_upd = 0
     for name in inputs.targets:
         res = results[name]
@@ -844,6 +872,9 @@ def summarize(inputs: FlightInputs, results: Mapping[str, list], seconds: float,
         d["prediction_detection"] = prediction_error_stats(
             upr, vpr, inputs.u_true[name], inputs.v_true[name], inputs.in_fov[name],
             W_v_det=params.W_v_det).to_dict()
+        group = background_groups(inputs, name)
+        if group is not None:
+            d["by_background"] = class_breakdown(m.classes, group, BACKGROUND_ORDER)
         sw = identity_swaps(res, name, inputs, params.tau_pix)
         d["swaps"] = int(sw.sum())
         d["swap_pct"] = 100.0 * float(sw.mean()) if sw.size else 0.0
@@ -856,6 +887,7 @@ def summarize(inputs: FlightInputs, results: Mapping[str, list], seconds: float,
         pooled["in_fov"].append(inputs.in_fov[name])
         pooled["ut"].append(inputs.u_true[name])
         pooled["vt"].append(inputs.v_true[name])
+        groups.append(group)
     if len(inputs.targets) == 1:
         top = dict(per[inputs.targets[0]])
     else:
@@ -864,6 +896,9 @@ def summarize(inputs: FlightInputs, results: Mapping[str, list], seconds: float,
                             cat["in_fov"].astype(bool), cat["ut"], cat["vt"], n_upd,
                             params.tau_pix)
         top = _metrics_dict(m)
+        if all(g is not None for g in groups):
+            top["by_background"] = class_breakdown(m.classes, np.concatenate(groups),
+                                                   BACKGROUND_ORDER)
     n = inputs.n_frames
     n_pairs = sum(len(results[name]) for name in inputs.targets)
     top["swaps"] = int(sum(per[name]["swaps"] for name in inputs.targets))

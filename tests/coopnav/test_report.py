@@ -149,6 +149,10 @@ def test_vision_tables_are_those_of_coopnav_track(tmp_path, capsys):
         assert m[k] == track[k]
     for k in ("err_u_mean_px", "err_u_std_px", "err_v_mean_px", "err_v_std_px"):
         assert m[k] == pytest.approx(track[k], abs=1e-5)
+    # the by-background rows: those of coopnav track, in the JSON and in the page
+    assert v["by_background"] == track["by_background"] == m["by_background"]
+    assert sum(r["frames"] for r in v["by_background"].values()) == track["frames"]
+    assert "By background" in (flight / "results" / "report.html").read_text()
     assert [r["value"] for r in summ["flights"][0]["sweeps"]["tau_det"]] == [0.8, 0.86]
     names = {f["name"] for f in summ["figures"]}
     assert {"fig13_tau_det", "fig16_accuracy_deputy1"} <= names

@@ -359,3 +359,51 @@ def test_identity_swaps_are_counted_and_scored_wd(tmp_path):
     m = summarize(inputs, {"a": out_a, "b": out_b}, 1.0)
     assert m["targets"]["a"]["swaps"] == 1 and m["targets"]["a"]["WD"] == 25.0
     assert m["swaps"] == 1 and m["swap_pct"] == pytest.approx(100.0 / 8)
+
+
+def test_metrics_by_background_add_up_and_pool_over_targets(tmp_path):
+    """``by_background``: the paper's classes within the frames of each background of the
+    labels (absent targets apart), per target and pooled over the targets."""
+    from pathlib import Path
+
+    from coopnav.pipeline.track import FlightInputs, background_groups
+    from vision.tracker import TrackResult
+
+    n = 4
+    t_ns = np.arange(n, dtype=np.int64) * 10**9
+    truth = {"a": (np.array([100.0] * n), np.array([200.0] * n)),
+             "b": (np.array([500.0] * n), np.array([210.0] * n))}
+    in_fov = {"a": np.array([True, True, True, False]), "b": np.array([True, True, False, False])}
+    bg = {"a": np.array(["sky", "terrain", "terrain", "none"]),
+          "b": np.array(["cloud", "terrain", "none", "none"])}
+    args = (Path(tmp_path), "chief", ("a", "b"), t_ns, None, np.eye(3),
+            np.tile(np.eye(3), (n, 1, 1)), {k: np.zeros((n, 3)) for k in truth},
+            {k: np.zeros((n, 3)) for k in truth}, in_fov, {k: truth[k][0] for k in truth},
+            {k: truth[k][1] for k in truth}, {k: np.full(n, 80.0) for k in truth}, lambda i: None)
+
+    def res(u, v):
+        if u is None:
+            return TrackResult(t=0.0, target="a", status="lost", method="NONE")
+        return TrackResult(t=0.0, target="a", status="tracked", method="TM_IN", u=u, v=v)
+
+    # a: CD on sky, WD and MD on terrain, FA while absent; b: CD on cloud, MD on terrain, absent
+    out = {"a": [res(100.5, 200.2), res(140.0, 200.0), res(None, None), res(300.0, 300.0)],
+           "b": [res(500.0, 210.0), res(None, None), res(None, None), res(None, None)]}
+    inputs = FlightInputs(*args, 1.0, "ahrs", bg)
+    assert background_groups(inputs, "a").tolist() == ["sky", "terrain", "terrain", "absent"]
+    m = summarize(inputs, out, 1.0)
+    a = m["targets"]["a"]["by_background"]
+    assert list(a) == ["sky", "terrain", "absent"]
+    assert a["sky"] == {"frames": 1, "CD": 100.0, "MD": 0.0, "FA": 0.0, "WD": 0.0}
+    assert a["terrain"] == {"frames": 2, "CD": 0.0, "MD": 50.0, "FA": 0.0, "WD": 50.0}
+    assert a["absent"] == {"frames": 1, "CD": 0.0, "MD": 0.0, "FA": 100.0, "WD": 0.0}
+    pooled = m["by_background"]
+    assert list(pooled) == ["sky", "cloud", "terrain", "absent"]
+    assert pooled["terrain"]["frames"] == 3 and pooled["terrain"]["MD"] == pytest.approx(200 / 3)
+    assert pooled["absent"] == {"frames": 3, "CD": pytest.approx(200 / 3), "MD": 0.0,
+                                "FA": pytest.approx(100 / 3), "WD": 0.0}
+    assert sum(r["frames"] for r in pooled.values()) == 2 * n
+    # truth without backgrounds (e.g. a converted log): no breakdown, the rest unchanged
+    plain = summarize(FlightInputs(*args), out, 1.0)
+    assert "by_background" not in plain and "by_background" not in plain["targets"]["a"]
+    assert plain["CD"] == m["CD"] and plain["targets"]["a"]["WD"] == m["targets"]["a"]["WD"]

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from vision.metrics import (
+    class_breakdown,
     classify,
     error_stats,
     evaluate,
@@ -177,3 +178,37 @@ def test_prediction_error_stats():
     q = prediction_error_stats(u_pr, v_pr, ut, vt, in_fov)
     assert np.isnan(q.frac_outside_stripe) and np.isnan(q.frac_inside_window)
     assert q.to_dict()["n"] == 3
+
+
+def test_class_breakdown_by_group_hand_made():
+    cls = ["CD", "MD", "CD", "WD", "FA", "CD", "MD", "CD"]
+    grp = ["terrain", "terrain", "sky", "terrain", "absent", "absent", "terrain", "sky"]
+    out = class_breakdown(cls, grp)
+    assert list(out) == ["terrain", "sky", "absent"]  # first appearance
+    assert out["terrain"] == {"frames": 4, "CD": 25.0, "MD": 50.0, "FA": 0.0, "WD": 25.0}
+    assert out["sky"] == {"frames": 2, "CD": 100.0, "MD": 0.0, "FA": 0.0, "WD": 0.0}
+    assert out["absent"] == {"frames": 2, "CD": 50.0, "MD": 0.0, "FA": 50.0, "WD": 0.0}
+    # the groups' frames add up to the sequence, and their counts to the sequence's classes
+    assert sum(r["frames"] for r in out.values()) == len(cls)
+    for c in ("CD", "MD", "FA", "WD"):
+        assert sum(r[c] * r["frames"] / 100.0 for r in out.values()) == pytest.approx(cls.count(c))
+    # a given order first (groups that do not occur are left out), the rest after
+    assert list(class_breakdown(cls, grp, ("sky", "cloud", "terrain"))) == ["sky", "terrain",
+                                                                            "absent"]
+
+
+def test_class_breakdown_of_evaluate_classes():
+    m = evaluate_arrays([True, False, True], ["TM_IN", "NONE", "MF"], [1.0, NAN, 50.0],
+                        [1.0, NAN, 1.0], [True, True, True], [1.0, 2.0, 1.0], [1.0, 2.0, 1.0])
+    out = class_breakdown(m.classes, ["sky", "sky", "cloud"])
+    assert out["sky"]["CD"] == 50.0 and out["sky"]["MD"] == 50.0 and out["cloud"]["WD"] == 100.0
+
+
+@pytest.mark.parametrize("cls, grp, msg", [
+    (["CD", "XX"], ["a", "b"], "not in"),
+    (["CD", "MD"], ["a"], "groups: expected shape"),
+    ([["CD"]], [["a"]], "1-D"),
+])
+def test_class_breakdown_input_errors(cls, grp, msg):
+    with pytest.raises(ValueError, match=msg):
+        class_breakdown(cls, grp)
