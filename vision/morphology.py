@@ -105,6 +105,9 @@ class BlobResult:
         With ``'mf_ambiguous'``: the candidates' weighted centroids, px (before the
         refinement), so that a caller can pick one by another cue and search again with
         ``prefer_uv``; empty otherwise.
+    candidates_snr : tuple of float
+        With ``'mf_ambiguous'``: each candidate's peak response above μ in units of σ (as
+        ``snr``), in the order of ``candidates_uv``; empty otherwise.
     """
 
     ok: bool
@@ -117,6 +120,7 @@ class BlobResult:
     threshold: float
     reason: str | None = None
     candidates_uv: tuple = ()
+    candidates_snr: tuple = ()
 
 
 def _fail(reason: str, polarity: str = "", n: int = 0, thr: float = float("nan")) -> BlobResult:
@@ -595,9 +599,8 @@ def morphological_detect(
     yy, xx = np.indices(labels.shape)
     wx = np.bincount(lab_flat, weights=(wmap * xx).ravel(), minlength=n_lab)
     wy = np.bincount(lab_flat, weights=(wmap * yy).ravel(), minlength=n_lab)
-    if min_snr > 0:
-        peaks = np.zeros(n_lab)
-        np.maximum.at(peaks, labels[fg], F[fg])
+    peaks = np.zeros(n_lab)
+    np.maximum.at(peaks, labels[fg], F[fg])
     cands = []
     for lab in range(1, n_lab):
         if not (min_area <= counts[lab] <= max_area) or wsum[lab] <= 0 or lab in split:
@@ -622,7 +625,8 @@ def morphological_detect(
             cands = near
     if len(cands) > 1:
         return replace(_fail("mf_ambiguous", pol_used, len(cands), thr),
-                       candidates_uv=tuple((float(c[1]), float(c[2])) for c in cands))
+                       candidates_uv=tuple((float(c[1]), float(c[2])) for c in cands),
+                       candidates_snr=tuple(float((peaks[c[0]] - mu) / sigma) for c in cands))
     lab, cu_l, cv_l = cands[0]
     x0, y0, bw, bh_ = st[lab, 0], st[lab, 1], st[lab, 2], st[lab, 3]
     if (x0 + a_u0 <= 0 or y0 + a_v0 <= 0 or x0 + a_u0 + bw - 1 >= W - 1

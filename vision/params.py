@@ -94,6 +94,22 @@ class TrackerParams:
         grey levels. Measured on 44 fresh flights at 0.5 (docs/vision.md §8.0.11): CD +0.1 to
         +3.9 points (means per preset), but FA+WD up on eight flights and beyond the
         acceptance on three (ft1 7823 0 → 2.01 %): off.
+    mf_dominant : float
+        With several MF candidates (``mf_ambiguous``) and the previous frame measured, the
+        strongest candidate is taken when its peak (in σ) is at least this many times every
+        other candidate's and it lies within ``mf_gate_px`` of the prediction
+        (``MF_PICK:dominant`` in the detail; beyond the paper; 0 = off). A target in front of
+        a bright or saturated sky stands out far above the skyline bumps and cloud wisps that
+        share its window. Measured in docs/vision.md §8.0.14.
+    mf_chain_gamma, mf_chain_n
+        An MF fix after ``mf_chain_n`` MF fixes in a row (no template match since,
+        ``TrackState.n_mf``; 1 frame, the camera's 1 s at the paper's rate: :meth:`for_rate`)
+        is refused (``mf_unconfirmed``, ``MF_CHAIN:unconfirmed`` in the detail; TM-outside
+        follows) when TM-inside's best γ in the window is below this (beyond the paper; 0 =
+        off): the MF takes any single compact blob, and a track that lives on such fixes
+        while its template fits nowhere in the window has lost the target's appearance — the
+        long wrong runs on fresh flights were such chains, a bump of the skyline or a terrain
+        blob at the prediction (docs/vision.md §8.0.14).
     mf_split_frac : float
         A merged candidate larger than ``mf_max_blob_frac`` whose peak passes ``mf_min_snr``
         is cut again at ``μ_BH + mf_split_frac·(peak − μ_BH)`` inside its own pixels, and the
@@ -459,6 +475,9 @@ class TrackerParams:
     mf_max_blob_frac: float = 4.0
     mf_split_frac: float = 0.5
     mf_grey_pick: float = 0.0
+    mf_dominant: float = 2.0
+    mf_chain_gamma: float = 0.6
+    mf_chain_n: int = 1
     bh_sigma_floor: float = 1.0
     mf_min_snr: float = 12.0
     tm_prefilter: str = "hat"
@@ -532,12 +551,13 @@ class TrackerParams:
                 raise ValueError(f"TrackerParams.{f.name}: {val!r} not in {_CHOICES[f.name]}")
         for name in ("tau_det", "tau_tr_in", "tau_tr_out", "tau_upd", "tm_raw_min",
                      "mf_tm_agree_min", "recenter_anchor_min", "mf_verify_min", "tm_gate_raw",
-                     "mf_grey_pick"):
+                     "mf_grey_pick", "mf_chain_gamma"):
             if not -1.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} not in [-1, 1]")
         positive = ("W_v_det", "W_u_tr", "W_v_tr", "N_d", "n_BH", "target_span_m",
                     "target_aspect", "tm_cov_scale", "mf_cov_scale", "tau_pix", "mf_max_blob_frac",
-                    "det_candidates", "assoc_tol_px", "det_templates", "det_widen_after")
+                    "det_candidates", "assoc_tol_px", "det_templates", "det_widen_after",
+                    "mf_chain_n")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be > 0")
@@ -546,7 +566,7 @@ class TrackerParams:
                         "mf_cov_floor_px", "recenter_max_px", "scale_tol", "recenter_deadband_px",
                         "assoc_memory_s", "mf_tm_agree_px", "det_mf_agree_px", "mf_verify_snr",
                         "mf_gate_px", "mf_gate_snr", "tm_gate_px", "tm_gate_g2", "tm_tie_g2",
-                        "tm_rival_px",
+                        "tm_rival_px", "mf_dominant", "mf_chain_gamma",
                         "tr_innov_carry", "tm_resolve_margin")
         for name in non_negative:
             if getattr(self, name) < 0:
@@ -584,17 +604,24 @@ class TrackerParams:
         """Defaults overridden by a mapping (e.g. a scenario file's ``vision:`` section)."""
         return cls().replace(**dict(values))
 
-    def for_rate(self, rate_hz: float, coast_s: float = 3.0) -> TrackerParams:
-        """The same parameters with ``N_d`` for another frame rate.
+    def for_rate(self, rate_hz: float, coast_s: float = 3.0,
+                 mf_chain_s: float = 1.0) -> TrackerParams:
+        """The same parameters with ``N_d`` and ``mf_chain_n`` for another frame rate.
 
         ``N_d = max(1, ceil(coast_s · rate_hz))``: the track survives ``coast_s`` seconds of
         failures whatever the rate (3 frames at the paper's 1 Hz, 90 at 30 Hz).
+        ``mf_chain_n = max(1, ceil(mf_chain_s · rate_hz))``: the MF may measure the target
+        alone for ``mf_chain_s`` seconds before ``mf_chain_gamma`` asks for the template
+        (1 frame at 1 Hz, 30 at 30 Hz: a target passing behind a pole in a video).
         """
         if not math.isfinite(rate_hz) or rate_hz <= 0:
             raise ValueError(f"rate_hz: {rate_hz} must be > 0")
         if not math.isfinite(coast_s) or coast_s <= 0:
             raise ValueError(f"coast_s: {coast_s} must be > 0")
-        return self.replace(N_d=max(1, math.ceil(coast_s * rate_hz - 1e-9)))
+        if not math.isfinite(mf_chain_s) or mf_chain_s <= 0:
+            raise ValueError(f"mf_chain_s: {mf_chain_s} must be > 0")
+        return self.replace(N_d=max(1, math.ceil(coast_s * rate_hz - 1e-9)),
+                            mf_chain_n=max(1, math.ceil(mf_chain_s * rate_hz - 1e-9)))
 
     def replace_from_strings(self, items: Iterable[str]) -> TrackerParams:
         """Apply ``key=value`` overrides (the CLI's ``--set``).

@@ -267,7 +267,8 @@ class TrackState:
     ``anchor`` is the template the track was detected (or started) with, at
     ``anchor_range_m``: drift-free, tried with ``tr_anchor`` when the track's own template
     fails. ``n_det_fail`` counts consecutive detections that searched a stripe and found
-    nothing above τ_det (``det_widen``).
+    nothing above τ_det (``det_widen``). ``n_mf`` counts the morphological fixes since the
+    last template match or detection (``mf_chain_gamma``).
     """
 
     mode: str = "detect"
@@ -292,6 +293,7 @@ class TrackState:
     innov_rate: tuple = (0.0, 0.0)
     innov_rate_prev: tuple = (0.0, 0.0)
     n_det_fail: int = 0
+    n_mf: int = 0
 
 
 @dataclass(frozen=True)
@@ -1042,6 +1044,31 @@ def _mf_grey_pick(frame: _Frame, tpl, cands_uv, params: TrackerParams, steps: li
     return cands_uv[ok[0]] if len(ok) == 1 else None
 
 
+def _mf_dominant_pick(b, u_pr: float, v_pr: float, params: TrackerParams, steps: list):
+    """``mf_dominant``: of several MF candidates, the one that outshines all the others near
+    the prediction (beyond the paper).
+
+    Returns the strongest candidate's centroid when its peak (``BlobResult.candidates_snr``)
+    is at least ``mf_dominant`` times every other candidate's and it lies within
+    ``mf_gate_px`` of the prediction ``(u_pr, v_pr)``, else None (``MF_PICK:dominant(…)`` in
+    the detail when it returns one).
+    """
+    snr = b.candidates_snr
+    if len(snr) < 2 or len(snr) != len(b.candidates_uv):
+        return None
+    order = sorted(range(len(snr)), key=lambda k: snr[k], reverse=True)
+    k1, k2 = order[0], order[1]
+    if not snr[k1] >= params.mf_dominant * max(snr[k2], 1e-9):
+        return None
+    uv = b.candidates_uv[k1]
+    if not (np.isfinite(u_pr) and np.isfinite(v_pr)):
+        return None
+    if params.mf_gate_px > 0 and math.hypot(uv[0] - u_pr, uv[1] - v_pr) > params.mf_gate_px:
+        return None
+    steps.append(f"MF_PICK:dominant({snr[k1]:.1f}/{snr[k2]:.1f})")
+    return uv
+
+
 def _tm_tie_gate(frame: _Frame, tpl, m: MatchResult, exp_wh, params: TrackerParams,
                  steps: list) -> bool:
     """``tm_tie_g2``: refuse a near TM-inside match whose rival is a near tie and, unlike
@@ -1263,9 +1290,23 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                     # The same search again, keeping the picked candidate (its centroid is
                     # the one just computed: 0.5 px is only a tolerance).
                     b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, pick, 0.5)
+            if (not b.ok and b.reason == "mf_ambiguous" and params.mf_dominant > 0
+                    and state.n_fail == 0):
+                pick = _mf_dominant_pick(b, u_pr, v_pr, params, steps)
+                if pick is not None:
+                    b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, pick, 0.5)
             if b.ok and params.mf_gate_px > 0:
                 b = _mf_gate(b, u_pr, v_pr, params, steps)
             # (mf_verify_snr: a blob salient enough is taken without the resemblance test.)
+            # (mf_chain_gamma: an ambiguous or gated TM-inside match says nothing of where
+            # the target is; a blob the grey levels pointed at, tm_rival_px, is evidence.)
+            g_conf = gamma_in if last_reason == "below_threshold" else _NAN
+            if (b.ok and params.mf_chain_gamma > 0 and state.n_mf >= params.mf_chain_n
+                    and rival is None
+                    and not (np.isfinite(g_conf) and g_conf >= params.mf_chain_gamma)):
+                steps.append(f"MF_CHAIN:unconfirmed({state.n_mf},{gamma_in:.3f})"
+                             f"@({b.uv[0]:.1f}/{b.uv[1]:.1f})")
+                b = replace(b, ok=False, reason="mf_unconfirmed")
             if b.ok and params.mf_verify_min > -1.0 and (params.mf_verify_snr <= 0
                                                           or b.snr < params.mf_verify_snr):
                 b = _mf_verify(state, frame, b, tpl, range_m, exp_wh, params, exclude, steps)
@@ -1353,6 +1394,7 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                       range_m=range_m, n_fail=0, n_upd=state.n_upd + int(updated),
                       template_cov=tpl_cov,
                       rho_n_rate=_ro(rate_now) if rate_now is not None else None,
+                      n_mf=state.n_mf + 1 if method == "MF" else 0,
                       **_innov_update(state, method, uv, u_eq4, v_eq4, dt_prev))
         return new, res
     reason = structural or mf_reason or last_reason or "below_threshold"

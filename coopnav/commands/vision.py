@@ -29,6 +29,15 @@ def _table(metrics: dict) -> dict:
     return out
 
 
+def _print_backgrounds(metrics: dict, title: str) -> None:
+    from coopnav.cli import print_table
+
+    rows = metrics.get("by_background")
+    if rows:
+        print_table({g: f"{r['frames']:5d} frames  CD {r['CD']:6.2f}  MD {r['MD']:6.2f}  "
+                        f"FA {r['FA']:6.2f}  WD {r['WD']:6.2f}" for g, r in rows.items()}, title)
+
+
 def cmd_track(args) -> int:
     from coopnav.cli import emit_json, print_table
     from coopnav.pipeline.track import run_tracker
@@ -41,9 +50,11 @@ def cmd_track(args) -> int:
         emit_json(metrics)
     else:
         print_table(_table(metrics), f"track {args.flight} -> {metrics.get('track_csv')}")
+        _print_backgrounds(metrics, "  by background")
         if len(metrics.get("targets", {})) > 1:
             for name, m in metrics["targets"].items():
                 print_table(_table(m), f"  target {name}")
+                _print_backgrounds(m, f"  target {name} by background")
     return 0
 
 
@@ -74,7 +85,7 @@ def cmd_track_sequence(args) -> int:
     explicit = {s.split("=", 1)[0].strip() for s in (args.set or [])}
     _, metrics = run_sequence(args.source, args.gt, args.gt_format, params, seed=args.seed,
                               focal_px=args.focal_px, mask_top=args.mask_top, fps=args.fps,
-                              profile=args.hint_profile, set_rate="N_d" not in explicit, explicit=explicit,
+                              profile=args.hint_profile, set_rate=True, explicit=explicit,
                               threads=args.threads, out=args.out, max_frames=args.max_frames,
                               progress=not args.quiet and not args.json)
     if args.json:

@@ -536,6 +536,15 @@ class _FirstFrameSelector:
         return self.image, self.range_m, self.centre_px
 
 
+def rate_params(params, fps: float, coast_s: float = 3.0, keep=()):
+    """``params`` with the frame-count parameters of :meth:`TrackerParams.for_rate` for
+    ``fps`` (``N_d``, ``mf_chain_n``), except those named in ``keep`` (set by the caller)."""
+    rated = params.for_rate(fps, coast_s)
+    keep = set(keep or ())
+    return params.replace(**{k: getattr(rated, k) for k in ("N_d", "mf_chain_n")
+                             if k not in keep})
+
+
 def run_sequence(path: str | os.PathLike, gt: str | os.PathLike, gt_format: str = "xywh",
                  params=None, *, seed: int = 0, focal_px: float = 1000.0, mask_top: int = 90,
                  fps: float | None = None, profile: str = "ft1", range_noise: float = 0.03,
@@ -554,13 +563,15 @@ def run_sequence(path: str | os.PathLike, gt: str | os.PathLike, gt_format: str 
         Ground-truth file (:func:`read_ground_truth`).
     gt_format : {'xywh', 'yolo'}
     params : TrackerParams, optional
-        Default: the paper's settings (with ``N_d`` for the frame rate when ``set_rate``).
+        Default: the paper's settings (with ``N_d`` and ``mf_chain_n`` for the frame rate when
+        ``set_rate``).
     seed : int
         Seed of the hint errors.
     focal_px, mask_top, fps, profile, range_noise, velocity_noise_mps, template_range_factor
         See the module docstring.
     set_rate : bool
-        Replace ``N_d`` by ``params.for_rate(fps, coast_s)``.
+        Replace ``N_d`` and ``mf_chain_n`` by those of ``params.for_rate(fps, coast_s)``
+        (not those in ``explicit``).
     coast_s : float
         Coasting time before a track is deleted, s (module docstring).
     replay_defaults : bool
@@ -618,7 +629,7 @@ def run_sequence(path: str | os.PathLike, gt: str | os.PathLike, gt_format: str 
         raise ValueError(f"{gt}:1: the first frame needs a box (it starts every tracker)")
     params = params if params is not None else TrackerParams()
     if set_rate:
-        params = params.replace(N_d=params.for_rate(src.fps, coast_s).N_d)
+        params = rate_params(params, src.fps, coast_s, explicit)
     first = next(iter(src), None)
     if first is None:
         raise ValueError(f"{path}: the first frame is unreadable")

@@ -247,7 +247,23 @@ def test_track_sequence_cli_keeps_an_explicit_default(tmp_path, monkeypatch):
     monkeypatch.setattr(rs, "run_sequence", fake_run_sequence)
     main(["track-sequence", str(tmp_path), "--gt", str(tmp_path / "gt.txt"), "--set", "hat_shape=rect",
           "--set", "N_d=4", "--json"])
-    assert seen["explicit"] == {"hat_shape", "N_d"} and seen["set_rate"] is False
+    assert seen["explicit"] == {"hat_shape", "N_d"} and seen["set_rate"] is True
+
+
+def test_frame_counts_follow_the_rate_unless_set():
+    from coopnav.pipeline.realseq import rate_params
+    from vision.params import TrackerParams
+
+    p = TrackerParams()
+    assert (p.N_d, p.mf_chain_n) == (3, 1)  # the paper's 1 Hz
+    q = rate_params(p, 30.0)
+    assert (q.N_d, q.mf_chain_n) == (90, 30)  # 3 s of coasting, 1 s of MF fixes alone
+    r = rate_params(p.replace(N_d=4, mf_chain_n=2), 30.0, keep={"N_d", "mf_chain_n"})
+    assert (r.N_d, r.mf_chain_n) == (4, 2)
+    assert rate_params(p.replace(N_d=4), 30.0, keep={"N_d"}).mf_chain_n == 30
+    assert p.for_rate(0.5).mf_chain_n == 1 and p.for_rate(10.0, mf_chain_s=0.5).mf_chain_n == 5
+    with pytest.raises(ValueError, match="mf_chain_s"):
+        p.for_rate(1.0, mf_chain_s=0.0)
 
 
 def _make_pole_sequence(root: Path, bright: bool, n: int = 60):
