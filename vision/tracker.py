@@ -31,6 +31,9 @@ and a ``reason``; nothing in a frame's data raises. Reasons:
                            (``mf_verify_min``, :func:`_mf_verify`)
 ``mf_gated``               the single candidate is faint and far from the prediction
                            (``mf_gate_px``, ``mf_gate_snr``, :func:`_mf_gate`)
+``mf_unconfirmed``         the single candidate would be the next of ``mf_chain_n`` MF fixes
+                           in a row while the template fits nowhere in the window
+                           (``mf_chain_gamma``; TM-outside follows)
 ``tm_gated``               the TM-inside match is far from the prediction, not distinct and
                            unlike the template in grey levels (``tm_gate_px``, :func:`_tm_gate`;
                            MF and TM-outside follow), or near it but unlike the template while
@@ -1297,9 +1300,9 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                     b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, pick, 0.5)
             if b.ok and params.mf_gate_px > 0:
                 b = _mf_gate(b, u_pr, v_pr, params, steps)
-            # (mf_verify_snr: a blob salient enough is taken without the resemblance test.)
-            # (mf_chain_gamma: an ambiguous or gated TM-inside match says nothing of where
-            # the target is; a blob the grey levels pointed at, tm_rival_px, is evidence.)
+            # (mf_chain_gamma: after MF fixes in a row, the template must fit somewhere in
+            # the window; an ambiguous or gated TM-inside match says nothing of where the
+            # target is, a rival the grey levels pointed at, tm_rival_px, is evidence.)
             g_conf = gamma_in if last_reason == "below_threshold" else _NAN
             if (b.ok and params.mf_chain_gamma > 0 and state.n_mf >= params.mf_chain_n
                     and rival is None
@@ -1307,6 +1310,7 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                 steps.append(f"MF_CHAIN:unconfirmed({state.n_mf},{gamma_in:.3f})"
                              f"@({b.uv[0]:.1f}/{b.uv[1]:.1f})")
                 b = replace(b, ok=False, reason="mf_unconfirmed")
+            # (mf_verify_snr: a blob salient enough is taken without the resemblance test.)
             if b.ok and params.mf_verify_min > -1.0 and (params.mf_verify_snr <= 0
                                                           or b.snr < params.mf_verify_snr):
                 b = _mf_verify(state, frame, b, tpl, range_m, exp_wh, params, exclude, steps)
