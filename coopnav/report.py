@@ -154,36 +154,23 @@ def _vision_tables(m: Mapping) -> dict:
 def _vision_from_csv(flight_dir: Path) -> dict:
     """Per-target metrics and Figure 16 data from ``results/track.csv`` and the labels."""
     from coopnav.pipeline.run import jsonable
-    from coopnav.pipeline.track import BACKGROUND_ORDER, background_groups, load_inputs, read_track_csv
-    from vision.metrics import class_breakdown, evaluate_arrays
+    from coopnav.pipeline.track import background_breakdown, load_inputs, metrics_from_track_csv
     from vision.params import TrackerParams
 
     inputs = load_inputs(flight_dir)
-    tab = read_track_csv(flight_dir / "results" / "track.csv")
-    tau_pix = TrackerParams().tau_pix
+    per = metrics_from_track_csv(inputs, flight_dir / "results" / "track.csv", TrackerParams().tau_pix)
     out = {}
-    for name in inputs.targets:
-        sel = np.asarray(tab["target"]) == name
-        t_ns = np.asarray(tab["t_ns"])[sel]
-        if not np.array_equal(t_ns, inputs.t_ns):
-            raise ValueError(f"{flight_dir}/results/track.csv: the rows of target {name!r} do not match the "
-                             "frames of cam0/data.csv (re-run coopnav track or coopnav run --force)")
-        status = np.asarray(tab["status"])[sel]
-        declared = np.isin(status, ("detected", "tracked"))
-        method = np.asarray(tab["method"])[sel]
-        u, v = np.asarray(tab["u"], float)[sel], np.asarray(tab["v"], float)[sel]
-        n_upd = int(np.asarray(tab["template_updated"])[sel].sum())
-        m = evaluate_arrays(declared, method, u, v, inputs.in_fov[name], inputs.u_true[name],
-                            inputs.v_true[name], n_upd, tau_pix)
+    for name, (m, cols) in per.items():
         d = jsonable(m.to_dict())
-        group = background_groups(inputs, name)
-        if group is not None:
-            d["by_background"] = class_breakdown(m.classes, group, BACKGROUND_ORDER)
-        ok = declared & inputs.in_fov[name]
+        bb = background_breakdown(inputs, name, m.classes)
+        if bb is not None:
+            d["by_background"] = bb
+        u, v = cols["u"], cols["v"]
         out[name] = {
             "metrics": d,
-            "fig16": {"t": (inputs.t_ns - inputs.t_ns[0]) * 1e-9, "ok": ok, "du": inputs.u_true[name] - u,
-                      "dv": inputs.v_true[name] - v, "cls": np.asarray(m.classes), "method": method},
+            "fig16": {"t": (inputs.t_ns - inputs.t_ns[0]) * 1e-9, "ok": cols["declared"] & inputs.in_fov[name],
+                      "du": inputs.u_true[name] - u, "dv": inputs.v_true[name] - v,
+                      "cls": np.asarray(m.classes), "method": cols["method"]},
         }
     return out
 

@@ -48,13 +48,12 @@ from coopnav.pipeline.track import (  # noqa: E402
     BACKGROUND_ORDER,
     background_groups,
     load_inputs,
-    read_track_csv,
+    metrics_from_track_csv,
 )
+from vision.hints import expected_target_size_px  # noqa: E402
 from vision.matching import hat_response  # noqa: E402
-from vision.metrics import classify  # noqa: E402
 from vision.morphology import structuring_element_size  # noqa: E402
 from vision.params import TrackerParams  # noqa: E402
-from vision.tracker import _expected_size  # noqa: E402
 
 #: radius around the true centroid in which the target's response is taken, px
 PEAK_PX = 2
@@ -111,27 +110,22 @@ def flight_visibility(flight: Path, track_csv: str = "results/track.csv",
     params = params if params is not None else TrackerParams()
     inputs = load_inputs(flight)
     path = Path(flight) / track_csv.format(name=Path(flight).name)
-    tab = read_track_csv(path)
+    per = metrics_from_track_csv(inputs, path, params.tau_pix)
+    span_wh = (params.target_span_m, params.target_span_m * params.target_aspect)
     rows = []
-    for name in inputs.targets:
-        sel = np.asarray(tab["target"]) == name
-        if not np.array_equal(np.asarray(tab["t_ns"])[sel], inputs.t_ns):
-            raise ValueError(f"{path}: the rows of target {name!r} do not match the frames of "
-                             f"{flight}/{inputs.tracker}/cam0/data.csv")
-        declared = np.isin(np.asarray(tab["status"])[sel], ("detected", "tracked"))
-        cls = classify(declared, np.asarray(tab["u"], float)[sel], np.asarray(tab["v"], float)[sel],
-                       inputs.in_fov[name], inputs.u_true[name], inputs.v_true[name],
-                       params.tau_pix)
+    for name, (m, _) in per.items():
         groups = background_groups(inputs, name)
         if groups is None:
             raise ValueError(f"{flight}: the labels have no background column")
         for i in np.flatnonzero(inputs.in_fov[name]):
-            exp_wh = _expected_size(float(inputs.range_true[name][i]), params, inputs.camera)
+            exp_wh = expected_target_size_px(float(inputs.range_true[name][i]), span_wh,
+                                             inputs.camera)
             vis = window_visibility(inputs.read_frame(int(i)), float(inputs.u_true[name][i]),
-                                    float(inputs.v_true[name][i]), exp_wh, polarity, params)
+                                    float(inputs.v_true[name][i]),
+                                    (float(exp_wh[0]), float(exp_wh[1])), polarity, params)
             if vis is not None:
                 rows.append({"flight": str(flight), "target": name, "frame": int(i),
-                             "background": str(groups[i]), "cls": str(cls[i]),
+                             "background": str(groups[i]), "cls": str(m.classes[i]),
                              "snr": vis[0], "clutter": vis[1]})
     return rows
 

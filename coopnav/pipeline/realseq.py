@@ -94,6 +94,7 @@ __all__ = [
     "open_frames",
     "overlay_mask",
     "read_ground_truth",
+    "rate_params",
     "replay_params",
     "replay_window_px",
     "run_sequence",

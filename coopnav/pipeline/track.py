@@ -72,11 +72,13 @@ __all__ = [
     "FlightInputs",
     "attitude_at",
     "BACKGROUND_ORDER",
+    "background_breakdown",
     "background_groups",
     "broadcast_relative_position",
     "identity_swaps",
     "load_inputs",
     "make_selector",
+    "metrics_from_track_csv",
     "read_track_csv",
     "results_columns",
     "run_inputs",
@@ -842,6 +844,60 @@ def background_groups(inputs: FlightInputs, name: str) -> np.ndarray | None:
         return None
     bg = np.asarray(inputs.background[name]).astype(str)
     return np.where(np.asarray(inputs.in_fov[name], bool), bg, "absent")
+
+
+def background_breakdown(inputs: FlightInputs, name: str, classes) -> dict | None:
+    """``by_background`` of one target: :func:`vision.metrics.class_breakdown` of its frame
+    ``classes`` (shape (N,)) over :func:`background_groups`; None without backgrounds."""
+    from vision.metrics import class_breakdown
+
+    group = background_groups(inputs, name)
+    return None if group is None else class_breakdown(classes, group, BACKGROUND_ORDER)
+
+
+def metrics_from_track_csv(inputs: FlightInputs, path: str | os.PathLike,
+                           tau_pix: float = 10.0) -> dict[str, tuple[Any, dict]]:
+    """The paper's metrics of a written ``track.csv`` against the flight's labels.
+
+    Parameters
+    ----------
+    inputs : FlightInputs
+        The flight's frames and truth (:func:`load_inputs`).
+    path : path-like
+        A ``track.csv`` (:data:`TRACK_KIND`) of that flight.
+    tau_pix : float
+        Pixel threshold, px.
+
+    Returns
+    -------
+    dict target → (vision.metrics.VisionMetrics, columns)
+        ``columns``: ``declared`` (bool), ``method`` (str), ``u``, ``v`` (px), shape (N,) each.
+
+    Raises
+    ------
+    ValueError
+        An unreadable or invalid file (named), or a target whose rows are not the frames of
+        ``cam0/data.csv``.
+    """
+    from vision.metrics import evaluate_arrays
+
+    tab = read_track_csv(path)
+    out = {}
+    for name in inputs.targets:
+        sel = np.asarray(tab["target"]) == name
+        if not np.array_equal(np.asarray(tab["t_ns"])[sel], inputs.t_ns):
+            raise ValueError(f"{path}: the rows of target {name!r} do not match the frames of "
+                             f"{inputs.tracker}/cam0/data.csv (re-run coopnav track or coopnav "
+                             "run --force)")
+        cols = {"declared": np.isin(np.asarray(tab["status"])[sel], ("detected", "tracked")),
+                "method": np.asarray(tab["method"])[sel],
+                "u": np.asarray(tab["u"], float)[sel], "v": np.asarray(tab["v"], float)[sel]}
+        n_upd = int(np.asarray(tab["template_updated"])[sel].sum())
+        m = evaluate_arrays(cols["declared"], cols["method"], cols["u"], cols["v"],
+                            inputs.in_fov[name], inputs.u_true[name], inputs.v_true[name],
+                            n_upd, tau_pix)
+        out[name] = (m, cols)
+    return out
 
 
 def summarize(inputs: FlightInputs, results: Mapping[str, list], seconds: float,

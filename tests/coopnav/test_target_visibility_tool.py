@@ -82,3 +82,9 @@ def test_on_a_tracked_flight(tool, tmp_path, capsys):
     # a missing results file is named, not a traceback
     assert tool.main([str(fl), "--track-csv", "results/nope.csv"]) == 2
     assert "nope.csv" in capsys.readouterr()[1]
+    # a results file of other frames (here: its last row dropped) is named with the target
+    lines = (fl / "results" / "track.csv").read_text().splitlines(keepends=True)
+    (fl / "results" / "short.csv").write_text("".join(lines[:-1]))
+    assert tool.main([str(fl), "--track-csv", "results/short.csv"]) == 2
+    err = capsys.readouterr()[1]
+    assert "short.csv: the rows of target 'deputy1' do not match the frames" in err
