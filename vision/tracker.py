@@ -1057,15 +1057,13 @@ def _mf_dominant_pick(b, u_pr: float, v_pr: float, params: TrackerParams, steps:
     the detail when it returns one).
     """
     snr = b.candidates_snr
-    if len(snr) < 2 or len(snr) != len(b.candidates_uv):
+    if (len(snr) < 2 or len(snr) != len(b.candidates_uv)
+            or not (np.isfinite(u_pr) and np.isfinite(v_pr))):
         return None
-    order = sorted(range(len(snr)), key=lambda k: snr[k], reverse=True)
-    k1, k2 = order[0], order[1]
+    k2, k1 = np.argsort(snr)[-2:]
     if not snr[k1] >= params.mf_dominant * max(snr[k2], 1e-9):
         return None
     uv = b.candidates_uv[k1]
-    if not (np.isfinite(u_pr) and np.isfinite(v_pr)):
-        return None
     if params.mf_gate_px > 0 and math.hypot(uv[0] - u_pr, uv[1] - v_pr) > params.mf_gate_px:
         return None
     steps.append(f"MF_PICK:dominant({snr[k1]:.1f}/{snr[k2]:.1f})")
