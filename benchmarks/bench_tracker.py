@@ -4,7 +4,9 @@ For every sequence, in one run:
 
 * **ours** — the navigation-aided front-end (``coopnav.pipeline.track.run_tracker`` on a
   simulated flight, ``coopnav.pipeline.realseq.run_sequence`` on real footage, with hints
-  simulated from the truth there);
+  simulated from the truth there); on a simulated flight also **ours_noreg**, the same
+  without the background registration (``tr_register=false``, ``vision.registration``), so
+  that its cost and gain are measured in the same run;
 * **MIL** — ``cv2.TrackerMIL`` (in opencv-python-headless);
 * **KCF**, **CSRT** — in opencv-contrib-python-headless, which conflicts with the plain package,
   so they run in a separate virtual environment, ``benchmarks/.venv-contrib`` (created on
@@ -240,14 +242,23 @@ def bench_flight(py: Path, flight: Path, templates: str) -> dict:
     # Label boxes are pixel edges; OpenCV boxes are (x, y, w, h) of whole pixels.
     start_box = (u0 + 0.5, v0 + 0.5, u1 - u0, v1 - v0)
     files = [str(fl.frame_path(inputs.tracker, int(t))) for t in inputs.t_ns]
-    results, metrics = run_tracker(flight, templates=templates, write=False)
-    res = results[name][start + 1:]
+    from vision.params import TrackerParams
+
     sl = slice(start + 1, None)
-    ours = _score([r.declared for r in res], [r.u for r in res], [r.v for r in res], fov[sl],
-                  ut[sl], vt[sl], metrics["ms_per_frame"])
+
+    def ours_with(params):
+        results, metrics = run_tracker(flight, params=params, templates=templates, write=False)
+        res = results[name][start + 1:]
+        return _score([r.declared for r in res], [r.u for r in res], [r.v for r in res],
+                      fov[sl], ut[sl], vt[sl], metrics["ms_per_frame"])
+
+    ours = ours_with(None)
+    # Side by side in the same run: the front-end without the background registration
+    # (vision.registration), what it costs and what it buys.
+    noreg = ours_with(TrackerParams(tr_register=False))
     peers = _run_peers(py, {"files": files, "start": start, "box": start_box}, flight.name)
     return {"sequence": str(flight), "kind": "simulated", "start_frame": start,
-            "ours": ours, **_peer_scores(peers, fov[sl], ut[sl], vt[sl]),
+            "ours": ours, "ours_noreg": noreg, **_peer_scores(peers, fov[sl], ut[sl], vt[sl]),
             "opencv_peers": peers["opencv"]}
 
 
@@ -295,17 +306,23 @@ def _clean(o):
 
 
 def _print(rows: list[dict]) -> None:
-    print(f"{'sequence':<26} {'tracker':<6} {'CD %':>6} {'MD %':>6} {'FA+WD %':>8} "
+    print(f"{'sequence':<26} {'tracker':<10} {'CD %':>6} {'MD %':>6} {'FA+WD %':>8} "
           f"{'err rms px':>10} {'ms/frame':>9}")
     for r in rows:
-        for k in ("ours",) + PEERS:
+        for k in ("ours", "ours_noreg") + PEERS:
+            if k not in r:
+                continue
             s = r[k]
-            print(f"{Path(r['sequence']).name:<26} {k:<6} {s['CD']:6.1f} {s['MD']:6.1f} "
+            print(f"{Path(r['sequence']).name:<26} {k:<10} {s['CD']:6.1f} {s['MD']:6.1f} "
                   f"{s['FA_WD']:8.2f} {s['err_rms_px']:10.2f} {s['ms_per_frame']:9.2f}")
         best = max(r[k]["CD"] for k in PEERS)
         speed = r["CSRT"]["ms_per_frame"] / r["ours"]["ms_per_frame"]
         print(f"{'':<26} -> ours - best peer CD: {r['ours']['CD'] - best:+.1f} points; "
               f"{speed:.1f}x CSRT's speed")
+        if "ours_noreg" in r:
+            cost = r["ours"]["ms_per_frame"] / r["ours_noreg"]["ms_per_frame"]
+            print(f"{'':<26} -> registration: CD {r['ours']['CD'] - r['ours_noreg']['CD']:+.1f} "
+                  f"points, {cost:.2f}x the time per frame without it")
         seeds = r["ours"].get("seeds", [])
         if len(seeds) > 1:
             cd = [x["CD"] for x in seeds]

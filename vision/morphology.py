@@ -108,6 +108,9 @@ class BlobResult:
     candidates_snr : tuple of float
         With ``'mf_ambiguous'``: each candidate's peak response above μ in units of σ (as
         ``snr``), in the order of ``candidates_uv``; empty otherwise.
+    near : bool
+        The candidate was accepted by the ``near_uv`` rule: below ``min_snr``, or the only one
+        near the prediction among several.
     """
 
     ok: bool
@@ -121,6 +124,7 @@ class BlobResult:
     reason: str | None = None
     candidates_uv: tuple = ()
     candidates_snr: tuple = ()
+    near: bool = False
 
 
 def _fail(reason: str, polarity: str = "", n: int = 0, thr: float = float("nan")) -> BlobResult:
@@ -455,6 +459,9 @@ def morphological_detect(
     prefer_uv: tuple[float, float] | None = None,
     prefer_px: float = 0.0,
     split_frac: float = 0.0,
+    near_uv: tuple[float, float] | None = None,
+    near_px: float = 0.0,
+    near_snr: float = 0.0,
 ) -> BlobResult:
     """Search one target by morphological filtering inside a window.
 
@@ -509,6 +516,14 @@ def morphological_detect(
         dropped). A target next to a cloud edge on a flat sky merges with the edge's fringe
         at the eq. (6) threshold into one blob too large to be a target; dropping it left the
         clutter elsewhere in the window as the "only" candidate (docs/vision.md §8.0.9).
+
+    near_uv : (u, v), optional
+        A precise prediction (beyond the paper: the tracking prediction corrected by the
+        background's registration): a candidate whose centroid lies within ``near_px`` of it
+        needs only ``near_snr`` (instead of ``min_snr``), and when exactly one candidate lies
+        there it is accepted whatever lies farther away. None or ``near_px`` 0: off.
+    near_px, near_snr : float
+        Radius, px, and the lower SNR bar inside it, σ.
 
     Returns
     -------
@@ -602,20 +617,32 @@ def morphological_detect(
     peaks = np.zeros(n_lab)
     np.maximum.at(peaks, labels[fg], F[fg])
     cands = []
+    use_near = near_uv is not None and near_px > 0
+    n_near = 0
     for lab in range(1, n_lab):
         if not (min_area <= counts[lab] <= max_area) or wsum[lab] <= 0 or lab in split:
             continue
-        if min_snr > 0 and (peaks[lab] - mu) / sigma < min_snr:
-            continue
         cu_l = wx[lab] / wsum[lab] + a_u0
         cv_l = wy[lab] / wsum[lab] + a_v0
+        is_near = use_near and ((cu_l - near_uv[0]) ** 2 + (cv_l - near_uv[1]) ** 2
+                                <= near_px * near_px)
+        bar = near_snr if is_near else min_snr
+        if bar > 0 and (peaks[lab] - mu) / sigma < bar:
+            continue
         if not (u_lo - 0.5 <= cu_l <= u_hi + 0.5 and v_lo - 0.5 <= cv_l <= v_hi + 0.5):
             continue
         if any((cu_l - eu) ** 2 + (cv_l - ev) ** 2 <= er * er for eu, ev, er in exclude):
             continue
         cands.append((lab, cu_l, cv_l))
+        n_near += is_near
     if not cands:
         return _fail("mf_none", pol_used, 0, thr)
+    by_near = False
+    if len(cands) > 1 and n_near == 1:
+        # One candidate where a precise prediction puts the target: it is the target.
+        cands = [c for c in cands
+                 if (c[1] - near_uv[0]) ** 2 + (c[2] - near_uv[1]) ** 2 <= near_px * near_px]
+        by_near = True
     if len(cands) > 1 and prefer_uv is not None and prefer_px > 0:
         # Several blobs, but an independent cue (the TM-inside peak, below its threshold)
         # points at one of them: keep the candidates that agree with it.
@@ -689,5 +716,7 @@ def morphological_detect(
     eta = _correlation_inflation(F - mu, ~(labels > 0))
     cov = cov_scale * eta * sn * sn * M + (cov_floor_px**2) * np.eye(2)
     peak = float(F[sel].max())
+    snr_out = float((peak - mu) / sigma)
+    by_near = by_near or (use_near and snr_out < min_snr)
     return BlobResult(True, (float(cu_l), float(cv_l)), cov, 1, pol_used, int(counts[lab]),
-                      float((peak - mu) / sigma), float(thr), None)
+                      snr_out, float(thr), None, near=by_near)

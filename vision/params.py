@@ -445,6 +445,46 @@ class TrackerParams:
         0.5 (§8.0.4 of docs/vision.md, 33 flights): ft1 CD met on 10 of 12 flights instead of
         8, FA+WD = 0 on 9 instead of 8 (mean 0.13 → 0.06 %); ft2 mean FA+WD 1.11 → 0.91 %, CD
         met on 2 of 10 instead of 1; ft3 mean FA+WD 1.22 → 1.34 %, CD −0.1 point.
+    tr_register : bool
+        Correct the tracking prediction by the background's motion (beyond the paper;
+        :mod:`vision.registration`): a ``reg_patch_w × reg_patch_h`` patch of the last frame
+        in which the target was measured, centred on it, is matched in the current frame
+        within ``reg_radius_px`` of where eq. (4)'s attitude change puts it; the difference
+        (its posterior mean given a ``reg_prior_px`` prior, so that a straight horizon
+        corrects only the axis across it) is the autopilot's error at the target and is added
+        to the prediction. No correction when the patch is flat, its peak below
+        ``reg_min_score`` or on the search's edge (``REG:…`` in ``detail``).
+    reg_always : bool
+        Register before TM-inside in every tracked frame (the window is centred on the
+        registered prediction); off: only after TM-inside failed in the eq. (4) window, which
+        is then searched again in the registered one.
+    reg_patch_w, reg_patch_h : int
+        Registration patch, px (odd).
+    reg_radius_px : int
+        Offsets searched around the attitude-based position, px per axis (≈ 3σ of the
+        autopilot's attitude-change error).
+    reg_prior_px : float
+        1σ per axis of the attitude-based prediction's error, px (the registration's prior).
+    reg_min_score : float
+        Lowest NCC of the registration patch accepted.
+    reg_innov_carry : float
+        ``tr_innov_carry`` for a registered prediction: the fraction of the rate at which the
+        template matches lay off the *registered* prediction that is carried (the background's
+        parallax and drift, smooth; the autopilot's per-frame noise no longer in it).
+    mf_near_px : float
+        With a registered prediction (``tr_register``), a morphological candidate within this
+        radius of it needs only ``mf_near_snr`` instead of ``mf_min_snr``, and when it is the
+        only one there it is taken whatever lies farther in the window (beyond the paper;
+        :func:`vision.morphology.morphological_detect` ``near_uv``; ``MF_NEAR`` in
+        ``detail``). 0: off.
+    mf_near_snr : float
+        The SNR bar inside ``mf_near_px``, σ.
+    mf_near_chain : int
+        The rule applies only while at most this many MF fixes follow the last template match
+        or detection (``TrackState.n_mf``): the registration moves the prediction with the
+        background, so a chain of such fixes could follow a static clutter blob.
+    mf_near_cov_px : float
+        Standard deviation added per axis to the covariance of a fix taken by the rule, px.
     tm_gate_nofail : bool
         A frame whose TM-inside match was refused by ``tm_gate_px`` and which found nothing
         else does not count towards ``N_d`` (beyond the paper). Off: on the tuning flights it
@@ -529,6 +569,18 @@ class TrackerParams:
     tm_gate_g2: float = 0.6
     tm_gate_nofail: bool = False
     tr_innov_carry: float = 0.5
+    tr_register: bool = True
+    reg_always: bool = True
+    reg_patch_w: int = 97
+    reg_patch_h: int = 65
+    reg_radius_px: int = 30
+    reg_prior_px: float = 10.0
+    reg_min_score: float = 0.7
+    reg_innov_carry: float = 1.0
+    mf_near_px: float = 5.0
+    mf_near_snr: float = 8.0
+    mf_near_chain: int = 1
+    mf_near_cov_px: float = 1.0
     tau_pix: float = 10.0
 
     def __post_init__(self) -> None:
@@ -557,7 +609,7 @@ class TrackerParams:
         positive = ("W_v_det", "W_u_tr", "W_v_tr", "N_d", "n_BH", "target_span_m",
                     "target_aspect", "tm_cov_scale", "mf_cov_scale", "tau_pix", "mf_max_blob_frac",
                     "det_candidates", "assoc_tol_px", "det_templates", "det_widen_after",
-                    "mf_chain_n")
+                    "mf_chain_n", "reg_prior_px")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be > 0")
@@ -567,7 +619,9 @@ class TrackerParams:
                         "assoc_memory_s", "mf_tm_agree_px", "det_mf_agree_px", "mf_verify_snr",
                         "mf_gate_px", "mf_gate_snr", "tm_gate_px", "tm_gate_g2", "tm_tie_g2",
                         "tm_rival_px", "mf_dominant", "mf_chain_gamma",
-                        "tr_innov_carry", "tm_resolve_margin")
+                        "tr_innov_carry", "tm_resolve_margin", "mf_near_px", "mf_near_snr", "mf_near_chain",
+                        "mf_near_cov_px",
+                        "reg_innov_carry", "reg_min_score")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")
@@ -577,6 +631,10 @@ class TrackerParams:
         if self.det_widen < 1.0:
             raise ValueError(f"TrackerParams.det_widen: {self.det_widen} must be >= 1 (1 = the "
                              "paper's stripe only)")
+        if self.reg_patch_w < 3 or self.reg_patch_h < 3 or self.reg_radius_px < 2:
+            raise ValueError(f"TrackerParams.reg_patch_w/reg_patch_h/reg_radius_px: "
+                             f"{self.reg_patch_w}/{self.reg_patch_h}/{self.reg_radius_px} must "
+                             "be >= 3/3/2 px")
         if self.se_scale < 1.0:
             raise ValueError(f"TrackerParams.se_scale: {self.se_scale} must be >= 1 (the "
                              "element must not fit inside the target)")

@@ -52,6 +52,15 @@ is followed by ``TM_IN_ANCHOR`` and a failed TM-outside by ``TM_OUT_ANCHOR``: th
 search with the template the track started with (:func:`_anchor_match`); a success reports
 method ``TM_IN`` / ``TM_OUT`` and renews the track's template there.
 
+With ``tr_register`` (beyond the paper; on for flights, off for ``coopnav track-sequence``)
+the eq. (4) prediction is corrected by the background's motion between the last measured
+frame and this one (:mod:`vision.registration`: the autopilot's attitude-change error, seen
+on the horizon and the terrain behind the target), ``REG:ok(<score>/<du>/<dv>)`` or
+``REG:<reason>`` in ``detail``; with ``reg_always`` off only after TM-inside failed in the
+eq. (4) window, which is then searched again in the registered one. An MF candidate close
+to a registered prediction needs less contrast and wins over farther ones (``mf_near_px``,
+``MF_NEAR`` in ``detail``).
+
 Several targets (beyond the paper, which tracks one): tracks are served first, and a pixel
 claimed by one target is not searched by the others. Targets without a track are detected
 jointly: the eq. (1)–(2) error is mostly the tracker's attitude error, common to all targets,
@@ -94,6 +103,7 @@ from vision.hints import (
 from vision.matching import MatchResult, grey_ncc_at, match_candidates, match_template
 from vision.morphology import morphological_detect, structuring_element_size, template_polarity
 from vision.params import TrackerParams
+from vision.registration import register_background
 from vision.template import (
     MIN_TEMPLATE_PX,
     RECENTER_SIGMA_PX,
@@ -297,6 +307,8 @@ class TrackState:
     innov_rate_prev: tuple = (0.0, 0.0)
     n_det_fail: int = 0
     n_mf: int = 0
+    ref_image: np.ndarray | None = None
+    ref_uv: tuple = (_NAN, _NAN)
 
 
 @dataclass(frozen=True)
@@ -740,7 +752,8 @@ def _detect_finish(state: TrackState, frame: _Frame, name: str, job: _DetJob, m:
                      n_upd=state.n_upd + int(upd.ok), template_cov=ref_cov,
                      rho_n_rate=job.rate, memory=state.memory,
                      memory_range_m=state.memory_range_m, corner_ref=corner_ref,
-                     anchor=job.tpl, anchor_range_m=job.tpl_range_m)
+                     anchor=job.tpl, anchor_range_m=job.tpl_range_m,
+                     ref_image=frame.image, ref_uv=(float(m.uv[0]), float(m.uv[1])))
     return new, res
 
 
@@ -1017,9 +1030,10 @@ def _tm_gate(frame: _Frame, tpl: np.ndarray, m: MatchResult, u_pr: float, v_pr: 
 
 
 def _mf_search(frame: _Frame, bounds, exp_wh, tpl, params: TrackerParams, exclude=(),
-               prefer_uv=None, prefer_px: float = 0.0):
+               prefer_uv=None, prefer_px: float = 0.0, near_uv=None):
     """:func:`vision.morphology.morphological_detect` in ``bounds`` with the tracker's MF
-    parameters (one place for the detection confirmation and the tracking chain)."""
+    parameters (one place for the detection confirmation and the tracking chain);
+    ``near_uv``: a registered prediction (``mf_near_px``)."""
     return morphological_detect(
         frame.image, bounds, exp_wh, n_bh=params.n_BH, polarity=params.polarity,
         template=tpl, stats=params.bh_stats, se_scale=params.se_scale,
@@ -1028,7 +1042,8 @@ def _mf_search(frame: _Frame, bounds, exp_wh, tpl, params: TrackerParams, exclud
         sigma_floor=params.bh_sigma_floor, valid_mask=frame.valid_mask,
         cov_scale=params.mf_cov_scale, cov_floor_px=params.mf_cov_floor_px,
         exclude=exclude, min_snr=params.mf_min_snr, hat_shape=params.hat_shape,
-        prefer_uv=prefer_uv, prefer_px=prefer_px, split_frac=params.mf_split_frac)
+        prefer_uv=prefer_uv, prefer_px=prefer_px, split_frac=params.mf_split_frac,
+        near_uv=near_uv, near_px=params.mf_near_px, near_snr=params.mf_near_snr)
 
 
 def _mf_grey_pick(frame: _Frame, tpl, cands_uv, params: TrackerParams, steps: list):
@@ -1133,6 +1148,111 @@ def _grey_rival(frame: _Frame, tpl, m: MatchResult, u_pr: float, v_pr: float, ex
     return (float(m.uv2[0]), float(m.uv2[1]))
 
 
+def _window(hint, u_pr: float, v_pr: float, params: TrackerParams, W: int, H: int):
+    """The tracking window's bounds (template-centre positions) around the prediction, or
+    None (no hint, behind the camera, off the image)."""
+    if hint is None or not hint.in_front:
+        return None
+    try:
+        box = window_box(u_pr, v_pr, params.W_u_tr, params.W_v_tr, W, H)
+    except ValueError:  # a non-finite projection (extreme distortion): no window
+        return None
+    if box.empty:
+        return None
+    return (float(box.u0), float(box.u1 - 1), float(box.v0), float(box.v1 - 1))
+
+
+def _carried(state: TrackState, hint, u_pr: float, v_pr: float, in_image: bool, dt: float,
+             carry: float, cam: PinholeCamera, reg: bool = False):
+    """The prediction plus the carried innovation rate (``tr_innov_carry``, or
+    ``reg_innov_carry`` for a registered prediction): (u, v, in_image)."""
+    if reg:
+        in_image = bool(hint.in_front) and bool(cam.in_image(np.array([u_pr, v_pr])))
+    if carry > 0 and np.isfinite(dt) and dt > 0:
+        # beyond the paper: the part of the target's image motion that eq. (4) left
+        # unexplained at the last measurement (autopilot attitude-rate error, relative
+        # motion; for a registered prediction the background's parallax and drift) persists
+        # over seconds; carry a fraction of its rate
+        ru, rv = _carried_rate(state.innov_rate, state.innov_rate_prev)
+        u_pr += carry * ru * dt
+        v_pr += carry * rv * dt
+        in_image = bool(hint.in_front) and bool(cam.in_image(np.array([u_pr, v_pr])))
+    return u_pr, v_pr, in_image
+
+
+def _tm_inside(state: TrackState, frame: _Frame, bounds, tpl, tpl_range, tpl_cov, u_pr: float,
+               v_pr: float, exp_wh, range_m: float, params: TrackerParams, exclude, steps: list):
+    """TM-inside in the tracking window, with its checks and the eq. (7) update.
+
+    Returns ``(m, result, gamma_in, last_score, last_reason, structural, tm_gated, tpl,
+    tpl_range, tpl_cov)``: the match (None without a window), the measurement tuple of
+    :func:`_track` or None, TM-inside's γ (NaN if none), the last score and failure reason,
+    a structural reason (``''`` if none), whether the gate refused it, and the template
+    (renewed on an update).
+    """
+    m, result, gamma_in, last_score, last_reason, structural, tm_gated = (
+        None, None, _NAN, _NAN, "", "", False)
+    if bounds is None:
+        return (m, result, gamma_in, last_score, last_reason, structural, tm_gated, tpl,
+                tpl_range, tpl_cov)
+    # ---- TM inside the window
+    # No grey-level gate inside the window: the gate controls false alarms of the wide
+    # searches, and a template cut from the image carries its background, whose change
+    # would lower the grey-level NCC of the true target there.
+    m = _match(frame, tpl, bounds, params, exclude, exp_wh, gate=False)
+    if m.ok:
+        gamma_in = last_score = m.score
+    if not m.ok:
+        r = _match_reason(m)
+        steps.append(f"TM_IN:{r}")
+        if r in _STRUCTURAL:
+            structural = structural or r
+        last_reason = r
+    elif not m.score > params.tau_tr_in:
+        steps.append(f"TM_IN:below_threshold({m.score:.3f})")
+        last_reason = "below_threshold"
+    elif m.at_image_border:
+        steps.append(f"TM_IN:target_at_border({m.score:.3f})")
+        structural = structural or "target_at_border"
+    elif (params.tm_unique and m.score2 > params.tau_tr_in
+          and not (state.n_fail == 0 and _ambiguity_resolved(m, u_pr, v_pr, params, steps))):
+        # A second position, beyond the main lobe, also passes: the template fits a ridge
+        # (the horizon, a cloud edge) or a look-alike as well as the target. The MF's own
+        # rule ("exactly one candidate") applied to the NCC.
+        steps.append(f"TM_IN:tm_ambiguous({m.score:.3f}/{m.score2:.3f})")
+        last_reason = "tm_ambiguous"
+    elif params.tm_gate_px > 0 and _tm_gate(frame, tpl, m, u_pr, v_pr, exp_wh, params,
+                                            steps):
+        # Beyond the paper: far from the prediction and unlike the template in grey levels.
+        last_reason = "tm_gated"
+        tm_gated = True
+    else:
+        steps.append(f"TM_IN:ok({m.score:.3f})")
+        updated = False
+        new_src, new_src_range = state.template_src, state.template_src_range_m
+        cov = m.cov_uv + state.template_cov
+        if should_update(m.score, params.tau_tr_in, params.tau_upd):
+            cut_uv, cut_cov = m.uv, cov
+            if params.recenter == "anchor":
+                cut_uv, cut_cov, note = _anchor_recenter(state, frame, m.uv, cov, range_m,
+                                                         exp_wh, params, exclude)
+                steps.append(note)
+            upd, ref_cov = _cut_template(frame, cut_uv, cut_cov,
+                                         (tpl.shape[1], tpl.shape[0]), exp_wh, params,
+                                         ref_offset=state.corner_ref)
+            if upd.ok and params.tm_unique:
+                upd = _distinct_update(frame, upd, bounds, params, exclude, exp_wh)
+            steps.append("UPD:ok" if upd.ok else f"UPD:{upd.reason}")
+            if upd.ok:
+                updated = True
+                new_src, new_src_range = upd.template, range_m
+                tpl, tpl_range = upd.template, range_m
+                tpl_cov = ref_cov
+        result = ("TM_IN", m.uv, cov, m.score, _NAN, updated, new_src, new_src_range)
+    return (m, result, gamma_in, last_score, last_reason, structural, tm_gated, tpl,
+            tpl_range, tpl_cov)
+
+
 def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
            params: TrackerParams, exclude=()) -> tuple[TrackState, TrackResult]:
     steps: list[str] = []
@@ -1168,17 +1288,12 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
         steps.append(f"PRED:nan_hint({exc})")
     u_eq4 = v_eq4 = _NAN
     dt_prev = frame.t - state.t
+    registered = None
     if hint is not None:
         u_pr, v_pr, in_image = float(hint.u_pr), float(hint.v_pr), bool(hint.in_image)
         u_eq4, v_eq4 = u_pr, v_pr
-        if params.tr_innov_carry > 0 and np.isfinite(dt_prev) and dt_prev > 0:
-            # beyond the paper: the part of the target's image motion that eq. (4) left
-            # unexplained at the last measurement (autopilot attitude-rate error, relative
-            # motion) persists over seconds; carry a fraction of its rate
-            ru, rv = _carried_rate(state.innov_rate, state.innov_rate_prev)
-            u_pr += params.tr_innov_carry * ru * dt_prev
-            v_pr += params.tr_innov_carry * rv * dt_prev
-            in_image = bool(hint.in_front) and bool(cam.in_image(np.array([u_pr, v_pr])))
+        u_pr, v_pr, in_image = _carried(state, hint, u_pr, v_pr, in_image, dt_prev,
+                                        params.tr_innov_carry, cam)
 
     # Working template at the current range (rescaled from the source, never cumulatively).
     tpl, tpl_range = state.template, state.template_range_m
@@ -1187,78 +1302,48 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
         tpl, tpl_range = _scaled(state.template_src, state.template_src_range_m, range_m, params)
     exp_wh = _expected_size(range_m, params, cam)
 
-    bounds = None
-    if hint is not None and hint.in_front:
-        try:
-            box = window_box(u_pr, v_pr, params.W_u_tr, params.W_v_tr, W, H)
-        except ValueError:  # a non-finite projection (extreme distortion): no window
-            box = None
-        if box is not None and not box.empty:
-            bounds = (float(box.u0), float(box.u1 - 1), float(box.v0), float(box.v1 - 1))
+    can_register = (params.tr_register and hint is not None and hint.in_front
+                    and state.ref_image is not None)
+    if can_register and params.reg_always:
+        registered = _register(state, frame, params, steps)
+        if registered is not None:
+            u_eq4, v_eq4 = u_eq4 + registered[0], v_eq4 + registered[1]
+            u_pr, v_pr, in_image = _carried(state, hint, u_eq4, v_eq4, in_image, dt_prev,
+                                            params.reg_innov_carry, cam, reg=True)
+    bounds = _window(hint, u_pr, v_pr, params, W, H)
     if hint is not None and bounds is None:
         structural = structural or "window_outside_image"
         steps.append("TM_IN:window_outside_image;MF:window_outside_image")
 
-    result = None
-    gamma_in = _NAN
     tpl_cov = state.template_cov
-    tm_gated = False
+    m, result, gamma_in, last_score, last_reason, tm_struct, tm_gated, tpl, tpl_range, tpl_cov = (
+        _tm_inside(state, frame, bounds, tpl, tpl_range, tpl_cov, u_pr, v_pr, exp_wh, range_m,
+                   params, exclude, steps))
+    if result is None and can_register and not params.reg_always:
+        # ---- beyond the paper (tr_register): TM-inside failed in the eq. (4) window; the
+        #      autopilot's attitude-change error measured on the background around the
+        #      target (vision.registration) moves the window, and TM-inside tries again
+        registered = _register(state, frame, params, steps)
+        if registered is not None:
+            u_reg, v_reg = u_eq4 + registered[0], v_eq4 + registered[1]
+            u_eq4, v_eq4 = u_reg, v_reg  # the innovations are now the registered ones'
+            u_new, v_new, in_image = _carried(state, hint, u_reg, v_reg, in_image, dt_prev,
+                                              params.reg_innov_carry, cam, reg=True)
+            moved = math.hypot(u_new - u_pr, v_new - v_pr) >= 1.0
+            u_pr, v_pr = u_new, v_new
+            if moved:
+                b_new = _window(hint, u_pr, v_pr, params, W, H)
+                if b_new is not None:
+                    if bounds is None and structural == "window_outside_image":
+                        structural = ""
+                    bounds = b_new
+                    (m, result, gamma_in, last_score, last_reason, tm_struct, tm_gated, tpl,
+                     tpl_range, tpl_cov) = _tm_inside(state, frame, bounds, tpl, tpl_range,
+                                                      tpl_cov, u_pr, v_pr, exp_wh, range_m,
+                                                      params, exclude, steps)
+    structural = structural or tm_struct
     rival = None  # tm_rival_px: the grey-level-consistent rival of a refused match
     if bounds is not None:
-        # ---- TM inside the window
-        # No grey-level gate inside the window: the gate controls false alarms of the wide
-        # searches, and a template cut from the image carries its background, whose change
-        # would lower the grey-level NCC of the true target there.
-        m = _match(frame, tpl, bounds, params, exclude, exp_wh, gate=False)
-        if m.ok:
-            gamma_in = last_score = m.score
-        if not m.ok:
-            r = _match_reason(m)
-            steps.append(f"TM_IN:{r}")
-            if r in _STRUCTURAL:
-                structural = structural or r
-            last_reason = r
-        elif not m.score > params.tau_tr_in:
-            steps.append(f"TM_IN:below_threshold({m.score:.3f})")
-            last_reason = "below_threshold"
-        elif m.at_image_border:
-            steps.append(f"TM_IN:target_at_border({m.score:.3f})")
-            structural = structural or "target_at_border"
-        elif (params.tm_unique and m.score2 > params.tau_tr_in
-              and not (state.n_fail == 0 and _ambiguity_resolved(m, u_pr, v_pr, params, steps))):
-            # A second position, beyond the main lobe, also passes: the template fits a ridge
-            # (the horizon, a cloud edge) or a look-alike as well as the target. The MF's own
-            # rule ("exactly one candidate") applied to the NCC.
-            steps.append(f"TM_IN:tm_ambiguous({m.score:.3f}/{m.score2:.3f})")
-            last_reason = "tm_ambiguous"
-        elif params.tm_gate_px > 0 and _tm_gate(frame, tpl, m, u_pr, v_pr, exp_wh, params,
-                                                steps):
-            # Beyond the paper: far from the prediction and unlike the template in grey levels.
-            last_reason = "tm_gated"
-            tm_gated = True
-        else:
-            steps.append(f"TM_IN:ok({m.score:.3f})")
-            updated = False
-            new_src, new_src_range = state.template_src, state.template_src_range_m
-            cov = m.cov_uv + state.template_cov
-            if should_update(m.score, params.tau_tr_in, params.tau_upd):
-                cut_uv, cut_cov = m.uv, cov
-                if params.recenter == "anchor":
-                    cut_uv, cut_cov, note = _anchor_recenter(state, frame, m.uv, cov, range_m,
-                                                             exp_wh, params, exclude)
-                    steps.append(note)
-                upd, ref_cov = _cut_template(frame, cut_uv, cut_cov,
-                                             (tpl.shape[1], tpl.shape[0]), exp_wh, params,
-                                             ref_offset=state.corner_ref)
-                if upd.ok and params.tm_unique:
-                    upd = _distinct_update(frame, upd, bounds, params, exclude, exp_wh)
-                steps.append("UPD:ok" if upd.ok else f"UPD:{upd.reason}")
-                if upd.ok:
-                    updated = True
-                    new_src, new_src_range = upd.template, range_m
-                    tpl, tpl_range = upd.template, range_m
-                    tpl_cov = ref_cov
-            result = ("TM_IN", m.uv, cov, m.score, _NAN, updated, new_src, new_src_range)
         # ---- beyond the paper (tm_rival_px): a refused match whose rival the grey levels
         #      point at, on a fresh prediction (as tm_resolve_margin)
         if (params.tm_rival_px > 0 and state.n_fail == 0
@@ -1281,7 +1366,13 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                 prefer = m.uv
             elif rival is not None:
                 prefer, prefer_px = rival, params.tm_rival_px
-            b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, prefer, prefer_px)
+            # (mf_near_px: where a registered prediction puts the target, a fainter blob)
+            # (only on a track last measured by its template, or the MF once since: a chain of
+            # MF fixes near a registered prediction follows a static clutter blob as well, since
+            # the registration moves the prediction with the background the blob is part of)
+            near = ((u_pr, v_pr) if registered is not None and params.mf_near_px > 0
+                    and state.n_mf <= params.mf_near_chain else None)
+            b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, prefer, prefer_px, near)
             # (mf_grey_pick: only on a fresh prediction, the previous frame measured, as
             # tm_resolve_margin: a coasting track's window holds clutter more often.)
             if (not b.ok and b.reason == "mf_ambiguous" and params.mf_grey_pick > 0
@@ -1290,12 +1381,12 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                 if pick is not None:
                     # The same search again, keeping the picked candidate (its centroid is
                     # the one just computed: 0.5 px is only a tolerance).
-                    b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, pick, 0.5)
+                    b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, pick, 0.5, near)
             if (not b.ok and b.reason == "mf_ambiguous" and params.mf_dominant > 0
                     and state.n_fail == 0):
                 pick = _mf_dominant_pick(b, u_pr, v_pr, params, steps)
                 if pick is not None:
-                    b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, pick, 0.5)
+                    b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, pick, 0.5, near)
             if b.ok and params.mf_gate_px > 0:
                 b = _mf_gate(b, u_pr, v_pr, params, steps)
             # (mf_chain_gamma: after MF fixes in a row, the template must fit somewhere in
@@ -1313,6 +1404,8 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                                                           or b.snr < params.mf_verify_snr):
                 b = _mf_verify(state, frame, b, tpl, range_m, exp_wh, params, exclude, steps)
             if b.ok:
+                if b.near:
+                    steps.append("MF_NEAR")
                 steps.append(f"MF:ok({b.polarity},{b.snr:.1f})")
                 updated = False
                 new_src, new_src_range = state.template_src, state.template_src_range_m
@@ -1329,7 +1422,13 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                         new_src, new_src_range = upd.template, range_m
                         tpl, tpl_range = upd.template, range_m
                         tpl_cov = ref_cov
-                result = ("MF", b.uv, b.cov_uv, gamma_in, b.snr, updated, new_src,
+                cov_mf = b.cov_uv
+                if b.near and params.mf_near_cov_px > 0:
+                    # a faint or contested blob taken for being where the registered
+                    # prediction is: 5 % of them were clutter 10+ px off, and the right ones
+                    # are 1.3 px RMS off against a 0.6 px centroid σ (docs/vision.md §8.0.15)
+                    cov_mf = cov_mf + params.mf_near_cov_px ** 2 * np.eye(2)
+                result = ("MF", b.uv, cov_mf, gamma_in, b.snr, updated, new_src,
                           new_src_range)
             else:
                 r = b.reason or "mf_none"
@@ -1397,6 +1496,7 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                       template_cov=tpl_cov,
                       rho_n_rate=_ro(rate_now) if rate_now is not None else None,
                       n_mf=state.n_mf + 1 if method == "MF" else 0,
+                      ref_image=frame.image, ref_uv=(float(uv[0]), float(uv[1])),
                       **_innov_update(state, method, uv, u_eq4, v_eq4, dt_prev))
         return new, res
     reason = structural or mf_reason or last_reason or "below_threshold"
@@ -1429,6 +1529,32 @@ def _innov_update(state: TrackState, method: str, uv, u_eq4: float, v_eq4: float
     if method not in ("TM_IN", "TM_OUT"):
         return {"innov_rate": (0.0, 0.0), "innov_rate_prev": (0.0, 0.0)}
     return {"innov_rate": _innov_rate(uv, u_eq4, v_eq4, dt), "innov_rate_prev": state.innov_rate}
+
+
+def _register(state: TrackState, frame: _Frame, params: TrackerParams, steps: list):
+    """``tr_register``: the correction of the tracking prediction measured on the background
+    (:func:`vision.registration.register_background`), px, or None (``REG:…`` in ``steps``).
+
+    The background's predicted position is eq. (4) without the relative motion: where the
+    attitude change alone moves the pixel of the last measurement (the reference frame's
+    ``ref_uv``); what the image says about the error of that change applies to the target.
+    """
+    try:
+        bg = predict_tracking(state.los_c, state.C_nb, frame.C_nb, frame.C_bc, frame.camera)
+    except ValueError:
+        return None
+    if not bg.in_front:
+        return None
+    reg = register_background(
+        state.ref_image, frame.image, state.ref_uv, (float(bg.u_pr), float(bg.v_pr)),
+        patch_wh=(params.reg_patch_w, params.reg_patch_h), radius_px=params.reg_radius_px,
+        prior_sigma_px=params.reg_prior_px, min_score=params.reg_min_score,
+        valid_mask=frame.valid_mask)
+    if not reg.ok:
+        steps.append(f"REG:{reg.reason}")
+        return None
+    steps.append(f"REG:ok({reg.score:.3f},{reg.shift[0]:+.1f},{reg.shift[1]:+.1f})")
+    return reg.shift
 
 
 def _carried_rate(last: tuple, prev: tuple) -> tuple[float, float]:

@@ -415,7 +415,7 @@ def _template_from_box(frame: np.ndarray, box, margin: int = 4):
 
 #: Half-width of the tracking window in standard deviations of the one-frame prediction error.
 WINDOW_SIGMAS = 4.0
-_REPLAY_KEYS = ("hat_shape", "tr_anchor", "polarity", "W_u_tr", "W_v_tr")
+_REPLAY_KEYS = ("hat_shape", "tr_anchor", "polarity", "W_u_tr", "W_v_tr", "tr_register")
 
 
 def replay_window_px(profile: str, fps: float, min_wh_px=(0.0, 0.0),
@@ -481,6 +481,11 @@ def replay_params(params, fps: float, profile: str, first_crop: np.ndarray | Non
       bright target) can read as "unclear" and switch the matching to grey levels.
     * ``W_u_tr``, ``W_v_tr``: :func:`replay_window_px` (the one-frame hint error at the
       video's rate instead of the paper's 1 Hz).
+    * ``tr_register=False``: no background registration (:mod:`vision.registration`). The
+      replay's attitude hint is the truth plus a drawn error, not a camera's motion, and at
+      25–30 frames/s its one-frame error is a few pixels, inside the window above; the
+      registration would cost ~1.5 ms a frame where the speed criterion (10× CSRT) is met
+      by a thin margin on one sequence.
 
     Parameters
     ----------
@@ -512,6 +517,8 @@ def replay_params(params, fps: float, profile: str, first_crop: np.ndarray | Non
         ch["hat_shape"] = "lines"
     if free("tr_anchor"):
         ch["tr_anchor"] = True
+    if free("tr_register"):
+        ch["tr_register"] = False
     if free("polarity") and first_crop is not None:
         pol = template_polarity(first_crop)
         if pol in ("dark", "bright"):

@@ -220,8 +220,8 @@ def test_replay_params_fill_only_what_the_caller_left_at_default():
     dark = np.full((16, 20), 120.0, np.float32)
     dark[5:11, 6:14] = 60.0
     p = replay_params(TrackerParams(), 25.0, "ft1", dark, (0, 0, 12, 8))
-    assert (p.hat_shape, p.tr_anchor, p.polarity, p.W_u_tr, p.W_v_tr) == (
-        "lines", True, "dark", 46, 20)
+    assert (p.hat_shape, p.tr_anchor, p.polarity, p.W_u_tr, p.W_v_tr, p.tr_register) == (
+        "lines", True, "dark", 46, 20, False)
     mine = TrackerParams(polarity="both", W_u_tr=60, tau_det=0.8)
     q = replay_params(mine, 25.0, "ft1", dark, (0, 0, 12, 8))
     assert (q.polarity, q.W_u_tr, q.W_v_tr, q.tau_det) == ("both", 60, 50, 0.8)
@@ -230,8 +230,9 @@ def test_replay_params_fill_only_what_the_caller_left_at_default():
     assert replay_params(TrackerParams(), 25.0, "ft1", flat).polarity == "auto"
     # A value the caller set explicitly is kept even where it equals the default (--set hat_shape=rect).
     d = TrackerParams()
-    k = replay_params(d, 25.0, "ft1", dark, (0, 0, 12, 8), keep={"hat_shape", "W_v_tr"})
+    k = replay_params(d, 25.0, "ft1", dark, (0, 0, 12, 8), keep={"hat_shape", "W_v_tr", "tr_register"})
     assert (k.hat_shape, k.tr_anchor, k.W_u_tr, k.W_v_tr) == (d.hat_shape, True, d.W_u_tr, d.W_v_tr)
+    assert k.tr_register is True  # --set tr_register=true on a replay is kept
 
 
 def test_track_sequence_cli_keeps_an_explicit_default(tmp_path, monkeypatch):

@@ -26,9 +26,13 @@ from vision.tracker import TargetInput, Tracker, TrackResult, TrackState, track_
 CAM = camera()
 SELECT = template_db()
 
+# The background registration (tr_register) is off here: vision_synth's backgrounds do not
+# move with the camera's rotation, so it would measure a motion the scene does not have
+# (tests/vision/test_tracker_register.py renders a world-fixed scene for it).
+
 
 def _run(seq, params=None, select=SELECT, frames=None, C_nb=None, target=0, mask=None):
-    trk = Tracker(params, mask)
+    trk = Tracker(params if params is not None else TrackerParams(tr_register=False), mask)
     out = []
     frames = seq["frames"] if frames is None else frames
     C_nb = seq["C_nb"] if C_nb is None else C_nb
@@ -106,7 +110,7 @@ def test_morphological_filter_rescues_a_partially_occluded_target():
     img = img + 70.0 * np.exp(-((xx - uv[0] - 6) ** 2 + (yy - uv[1]) ** 2) / 32.0)  # a cloud
     frames[4] = np.clip(img, 0, 255).astype(np.uint8)
     # Grey-level matching (the paper's): the cloud defeats TM-inside, MF must rescue it.
-    _, res = _run(seq, TrackerParams(tm_prefilter="none"), frames=frames)
+    _, res = _run(seq, TrackerParams(tr_register=False, tm_prefilter="none"), frames=frames)
     assert res[4].method == "MF" and res[4].status == "tracked", res[4].detail
     assert "TM_IN:below_threshold" in res[4].detail
     assert np.hypot(res[4].u - uv[0], res[4].v - uv[1]) < 2.0
@@ -128,15 +132,15 @@ def test_tm_outside_recovers_when_the_prediction_jumps():
 
 def test_template_updates_follow_eq7():
     seq = make_sequence(np.random.default_rng(4), n=8)
-    _, res = _run(seq, TrackerParams(tau_upd=0.999))  # every TM_IN success is in the band
+    _, res = _run(seq, TrackerParams(tr_register=False, tau_upd=0.999))  # every TM_IN success is in the band
     assert all(r.template_updated for r in res if r.method in ("DET", "TM_IN"))
-    _, res = _run(seq, TrackerParams(tau_upd=0.5))  # below tau_tr_in: detection only
+    _, res = _run(seq, TrackerParams(tr_register=False, tau_upd=0.5))  # below tau_tr_in: detection only
     assert [r.template_updated for r in res] == [True] + [False] * 7
 
 
 def test_several_targets_one_track_each():
     seq = make_sequence(np.random.default_rng(5), n=8, n_targets=2)
-    trk = Tracker()
+    trk = Tracker(TrackerParams(tr_register=False))
     results = {"a": [], "b": []}
     for k in range(8):
         out = trk.step(seq["t"][k], seq["frames"][k], CAM, C_BC, seq["C_nb"][k],
@@ -159,7 +163,7 @@ def test_pure_step_does_not_mutate_inputs(seq_turn):
     rho = seq_turn["rho_n"][0][0].copy()
     s0 = TrackState()
     s1, r = track_target(s0, 0.0, img, CAM, C_BC, C, "d1", TargetInput(SELECT, rho),
-                         TrackerParams())
+                         TrackerParams(tr_register=False))
     assert s0 == TrackState() and s1.mode == "track" and r.method == "DET"
     np.testing.assert_array_equal(img, seq_turn["frames"][0])
     np.testing.assert_array_equal(C, seq_turn["C_nb"][0])
@@ -171,7 +175,7 @@ def test_colour_and_float_frames_are_accepted(seq_turn):
     bgr = np.repeat(img[:, :, None], 3, axis=2)
     for frame in (bgr, img.astype(np.float64), img.astype(np.uint16)):
         _, r = track_target(TrackState(), 0.0, frame, CAM, C_BC, seq_turn["C_nb"][0], "d1",
-                            TargetInput(SELECT, seq_turn["rho_n"][0][0]), TrackerParams())
+                            TargetInput(SELECT, seq_turn["rho_n"][0][0]), TrackerParams(tr_register=False))
         assert r.method == "DET", r.detail
 
 
@@ -199,7 +203,7 @@ def _one(image=_DEFAULT, C_nb=None, rho=None, select=SELECT, state=None, seq=Non
     C_nb = seq["C_nb"][k] if C_nb is None else C_nb
     rho = seq["rho_n"][k][0] if rho is None else rho
     return track_target(state or TrackState(), seq["t"][k], image, CAM, C_BC, C_nb, "d1",
-                        TargetInput(select, rho, range_m), params or TrackerParams())
+                        TargetInput(select, rho, range_m), params or TrackerParams(tr_register=False))
 
 
 @pytest.fixture(autouse=True)
@@ -257,7 +261,7 @@ def test_fail_nan_attitude_while_tracking(seq_turn):
 
 def test_fail_no_hint_and_behind_camera():
     _, r = track_target(TrackState(), 0.0, _one.seq["frames"][0], CAM, C_BC,
-                        _one.seq["C_nb"][0], "d1", TargetInput(SELECT, None), TrackerParams())
+                        _one.seq["C_nb"][0], "d1", TargetInput(SELECT, None), TrackerParams(tr_register=False))
     _no_measurement(r, "no_hint", "lost")
     _, r = _one(rho=np.array([-80.0, 0.0, 0.0]))
     _no_measurement(r, "behind_camera", "not_in_fov")
@@ -289,7 +293,7 @@ def test_fail_no_template_for_range():
 
 def test_fail_template_too_large():
     _, r = _one(select=lambda rng: (np.random.default_rng(0).random((600, 30)), 80.0),
-                params=TrackerParams(scale_adapt=False))
+                params=TrackerParams(tr_register=False, scale_adapt=False))
     _no_measurement(r, "template_too_large")
 
 
@@ -343,14 +347,14 @@ def test_fail_mf_ambiguous_is_reported(seq_turn):
     img = compose(background((480, 752), rng, 40.0, 0.0),
                   [(uv[0] - 8, uv[1]), (uv[0] + 8, uv[1])], rng, (6.0, 4.0), contrast=-100.0,
                   noise=2.0, kind="ellipse", as_uint8=True)
-    _, r = _one(image=img, state=s, k=1, params=TrackerParams(mf_min_blob_frac=0.05))
+    _, r = _one(image=img, state=s, k=1, params=TrackerParams(tr_register=False, mf_min_blob_frac=0.05))
     _no_measurement(r, "mf_ambiguous")
     assert "MF:mf_ambiguous(2)" in r.detail and "TM_OUT:below_threshold" in r.detail
 
 
 # ------------------------------------------------------------------ several targets
 def _multi(seq, hints_fn, n):
-    trk = Tracker()
+    trk = Tracker(TrackerParams(tr_register=False))
     res = []
     for k in range(n):
         res.append(trk.step(seq["t"][k], seq["frames"][k], CAM, C_BC, seq["C_nb"][k],
@@ -398,8 +402,8 @@ def test_relative_motion_extension_keeps_a_fast_target_in_the_window():
     # 3.5 m/frame lateral at 80 m: ~44 px per frame, outside eq. (4)'s 50x50 window.
     seq = make_sequence(np.random.default_rng(3), n=10, east_rate=3.5)
     # (the innovation carry off: it would learn the same motion from the misses)
-    _, plain = _run(seq, TrackerParams(tr_relative_motion=False, tr_innov_carry=0.0))
-    _, ext = _run(seq, TrackerParams(tr_relative_motion=True))
+    _, plain = _run(seq, TrackerParams(tr_register=False, tr_relative_motion=False, tr_innov_carry=0.0))
+    _, ext = _run(seq, TrackerParams(tr_register=False, tr_relative_motion=True))
     assert [r.method for r in plain[1:]] == ["TM_OUT"] * 9  # eq. (4) alone: the window misses
     assert [r.method for r in ext[1:]] == ["TM_IN"] * 9
     in_fov, ut, vt = _truth(seq)
@@ -409,8 +413,8 @@ def test_relative_motion_extension_keeps_a_fast_target_in_the_window():
 def test_scale_adaptation_follows_an_approaching_target():
     seq = make_sequence(np.random.default_rng(3), n=16, range0=150.0, range_rate=-6.0)
     # No template updates while tracking, so only scale adaptation can follow the size.
-    trk, res = _run(seq, TrackerParams(tau_upd=0.5))
-    _, fixed = _run(seq, TrackerParams(tau_upd=0.5, scale_adapt=False))
+    trk, res = _run(seq, TrackerParams(tr_register=False, tau_upd=0.5))
+    _, fixed = _run(seq, TrackerParams(tr_register=False, tau_upd=0.5, scale_adapt=False))
     in_fov, ut, vt = _truth(seq)
     assert evaluate(res, in_fov, ut, vt).CD == 100.0
     first = clean_template(size_at(150.0)).shape[1]
@@ -425,7 +429,7 @@ def test_template_reference_uncertainty_carries_over_and_accumulates(recenter):
     inherits the previous one's error and the drift grows like a random walk; cut at the
     database template's peak (``anchor``), the reference error is that peak's and does not
     accumulate."""
-    params = TrackerParams(tau_upd=0.999, recenter=recenter)
+    params = TrackerParams(tr_register=False, tau_upd=0.999, recenter=recenter)
     seq = make_sequence(np.random.default_rng(4), n=6)
     s, r = track_target(TrackState(), 0.0, seq["frames"][0], CAM, C_BC, seq["C_nb"][0], "d1",
                         TargetInput(SELECT, seq["rho_n"][0][0]), params)

@@ -30,9 +30,13 @@ from vision.tracker import TargetInput, Tracker, TrackState, track_target
 CAM = camera()
 SELECT = template_db()
 
+# The background registration (tr_register) is off here: vision_synth's backgrounds do not
+# move with the camera's rotation, so it would measure a motion the scene does not have
+# (tests/vision/test_tracker_register.py renders a world-fixed scene for it).
+
 
 def _run(seq, params=None, rates=None, frames=None):
-    trk = Tracker(params)
+    trk = Tracker(params if params is not None else TrackerParams(tr_register=False))
     out = []
     frames = seq["frames"] if frames is None else frames
     for k in range(len(seq["t"])):
@@ -111,13 +115,13 @@ def test_velocity_hint_keeps_a_fast_target_inside_the_window():
     # 3.5 m/frame lateral at 80 m: ~44 px per frame. The rate from the hint is exact here.
     seq = make_sequence(np.random.default_rng(3), n=10, east_rate=3.5)
     rates = [np.gradient(seq["rho_n"][:, 0], axis=0)[k] for k in range(10)]
-    _, with_rate = _run(seq, TrackerParams(), rates)
-    _, eq4 = _run(seq, TrackerParams(tr_relative_motion=False, tr_innov_carry=0.0))
+    _, with_rate = _run(seq, TrackerParams(tr_register=False), rates)
+    _, eq4 = _run(seq, TrackerParams(tr_register=False, tr_relative_motion=False, tr_innov_carry=0.0))
     assert [r.method for r in with_rate[1:]] == ["TM_IN"] * 9
     assert all(r.method != "TM_IN" for r in eq4[1:])
     # eq. (4) with the innovation carry learns the unexplained motion from the TM-outside
     # matches and brings the window back onto it after two of them
-    _, carried = _run(seq, TrackerParams(tr_relative_motion=False, tr_innov_carry=0.5))
+    _, carried = _run(seq, TrackerParams(tr_register=False, tr_relative_motion=False, tr_innov_carry=0.5))
     assert [r.method for r in carried[1:3]] == ["TM_OUT"] * 2
     assert sum(r.method == "TM_IN" for r in carried[3:]) >= 5
     in_fov, ut, vt = seq["in_fov"][:, 0], seq["uv"][:, 0, 0], seq["uv"][:, 0, 1]
@@ -127,7 +131,7 @@ def test_velocity_hint_keeps_a_fast_target_inside_the_window():
 def test_tm_outside_searches_a_bounded_window_unless_told_otherwise():
     seq = make_sequence(np.random.default_rng(4), n=3)
     s, r = track_target(TrackState(), 0.0, seq["frames"][0], CAM, C_BC, seq["C_nb"][0], "d1",
-                        TargetInput(SELECT, seq["rho_n"][0][0]), TrackerParams())
+                        TargetInput(SELECT, seq["rho_n"][0][0]), TrackerParams(tr_register=False))
     assert r.method == "DET"
     # Frame 1: the target is gone from its place and a look-alike sits 200 px away.
     rng = np.random.default_rng(5)
@@ -137,8 +141,8 @@ def test_tm_outside_searches_a_bounded_window_unless_told_otherwise():
                   size_at(float(seq["range"][1, 0])), contrast=-100.0, noise=2.0,
                   as_uint8=True)
     args = (1.0, img, CAM, C_BC, seq["C_nb"][1], "d1", TargetInput(SELECT, seq["rho_n"][1][0]))
-    _, bounded = track_target(s, *args, TrackerParams())
-    _, whole = track_target(s, *args, TrackerParams(W_out_scale=0.0))
+    _, bounded = track_target(s, *args, TrackerParams(tr_register=False))
+    _, whole = track_target(s, *args, TrackerParams(tr_register=False, W_out_scale=0.0))
     assert bounded.method == "NONE" and "TM_OUT:below_threshold" in bounded.detail
     assert whole.method == "TM_OUT" and abs(whole.u - decoy[0]) < 1.0
 
@@ -149,18 +153,18 @@ def test_tm_outside_is_skipped_when_the_target_has_left_the_image():
     gone = [r for r, f in zip(res, seq["in_fov"][:, 0]) if not f and r.detail.startswith("TM_IN")]
     assert gone and all("TM_OUT:skipped(prediction_outside_image)" in r.detail for r in gone)
     assert all(r.status == "not_in_fov" and r.reason == "window_outside_image" for r in gone)
-    _, every = _run(seq, TrackerParams(tm_out_outside_fov=True))
+    _, every = _run(seq, TrackerParams(tr_register=False, tm_out_outside_fov=True))
     assert any("TM_OUT:below_threshold" in r.detail for r in every[15:21])
 
 
 # ------------------------------------------------------------------ templates
 def test_detection_memory_is_tried_after_a_track_deletion():
     seq = make_sequence(np.random.default_rng(7), n=30, turn=(10, 16))
-    trk, res = _run(seq, TrackerParams(det_memory=True))
+    trk, res = _run(seq, TrackerParams(tr_register=False, det_memory=True))
     assert trk.states["d1"].memory is not None
     redet = [r for r in res[16:] if r.method == "DET"]
     assert redet, [r.detail for r in res[16:]]
-    _, plain = _run(seq, TrackerParams(det_memory=False))
+    _, plain = _run(seq, TrackerParams(tr_register=False, det_memory=False))
     assert not any(":memory" in r.detail for r in plain)
 
 
@@ -174,7 +178,7 @@ def test_template_renewed_after_mf_when_asked():
     yy, xx = np.mgrid[0:480, 0:752]
     img = img + 70.0 * np.exp(-((xx - uv[0] - 6) ** 2 + (yy - uv[1]) ** 2) / 32.0)
     frames[4] = np.clip(img, 0, 255).astype(np.uint8)
-    base = TrackerParams(tm_prefilter="none")
+    base = TrackerParams(tr_register=False, tm_prefilter="none")
     _, off = _run(seq, base, frames=frames)
     _, on = _run(seq, base.replace(upd_after_mf=True), frames=frames)
     assert off[4].method == on[4].method == "MF"
@@ -185,7 +189,7 @@ def test_template_renewed_after_mf_when_asked():
 # ------------------------------------------------------------------ Tracker.start
 def test_start_at_a_known_box_and_failures():
     seq = make_sequence(np.random.default_rng(2), n=4)
-    trk = Tracker()
+    trk = Tracker(TrackerParams(tr_register=False))
     uv = seq["uv"][0, 0]
     tgt = TargetInput(SELECT, seq["rho_n"][0][0])
     r = trk.start(0.0, seq["frames"][0], CAM, C_BC, seq["C_nb"][0], "d1", tgt, uv + 1.0)
@@ -203,14 +207,14 @@ def test_start_at_a_known_box_and_failures():
 
 def test_new_parameters_validate():
     with pytest.raises(ValueError, match="tm_prefilter"):
-        TrackerParams(tm_prefilter="sobel")
+        TrackerParams(tr_register=False, tm_prefilter="sobel")
     with pytest.raises(ValueError, match="tm_raw_min"):
-        TrackerParams(tm_raw_min=1.5)
+        TrackerParams(tr_register=False, tm_raw_min=1.5)
     with pytest.raises(ValueError, match="W_out_scale"):
-        TrackerParams(W_out_scale=-1.0)
+        TrackerParams(tr_register=False, W_out_scale=-1.0)
     with pytest.raises(ValueError, match="mf_min_snr"):
-        TrackerParams(mf_min_snr=-2.0)
-    p = TrackerParams().replace_from_strings(["tm_prefilter=none", "det_memory=true",
+        TrackerParams(tr_register=False, mf_min_snr=-2.0)
+    p = TrackerParams(tr_register=False).replace_from_strings(["tm_prefilter=none", "det_memory=true",
                                               "W_out_scale=0"])
     assert (p.tm_prefilter, p.det_memory, p.W_out_scale) == ("none", True, 0.0)
 
@@ -225,9 +229,9 @@ def test_detector_tries_several_database_templates():
 
     args = (0.0, seq["frames"][0], CAM, C_BC, seq["C_nb"][0], "d1",
             TargetInput(several, seq["rho_n"][0][0]))
-    _, r = track_target(TrackState(), *args, TrackerParams())
+    _, r = track_target(TrackState(), *args, TrackerParams(tr_register=False))
     assert r.method == "DET" and ":template2" in r.detail
-    _, r1 = track_target(TrackState(), *args, TrackerParams(det_templates=1))
+    _, r1 = track_target(TrackState(), *args, TrackerParams(tr_register=False, det_templates=1))
     assert r1.method == "NONE" and r1.reason == "below_threshold"
 
 
@@ -250,12 +254,12 @@ def test_recentring_keeps_a_reference_offset():
     seq = make_sequence(np.random.default_rng(2), n=2)
     s, r = track_target(TrackState(), 0.0, seq["frames"][0], CAM, C_BC, seq["C_nb"][0], "d1",
                         TargetInput(SELECT, seq["rho_n"][0][0]),
-                        TrackerParams(recenter="harris", recenter_keep_offset=True))
+                        TrackerParams(tr_register=False, recenter="harris", recenter_keep_offset=True))
     assert r.method == "DET" and len(s.corner_ref) == 2 and np.all(np.isfinite(s.corner_ref))
     # the anchor re-centring has no corner: the option does nothing there (it used to raise)
     s, r = track_target(TrackState(), 0.0, seq["frames"][0], CAM, C_BC, seq["C_nb"][0], "d1",
                         TargetInput(SELECT, seq["rho_n"][0][0]),
-                        TrackerParams(recenter="anchor", recenter_keep_offset=True))
+                        TrackerParams(tr_register=False, recenter="anchor", recenter_keep_offset=True))
     assert r.method == "DET" and s.corner_ref == (0.0, 0.0)
 
 

@@ -20,6 +20,10 @@ from vision.tracker import TargetInput, _tm_filter, track_target
 CAM = camera()
 SELECT = template_db()
 
+# The background registration (tr_register) is off here: vision_synth's backgrounds do not
+# move with the camera's rotation, so it would measure a motion the scene does not have
+# (tests/vision/test_tracker_register.py renders a world-fixed scene for it).
+
 
 @pytest.fixture(scope="module")
 def seq():
@@ -47,12 +51,12 @@ def _second(seq, params, img):
 def test_a_rim_under_the_target_keeps_tm_inside_with_line_elements(seq):
     img = _rim_frame(seq, 5.0)
     uv = seq["uv"][1, 0]
-    _, r = _second(seq, TrackerParams(), img)  # tr_hat_shape='lines', the default
+    _, r = _second(seq, TrackerParams(tr_register=False), img)  # tr_hat_shape='lines', the default
     assert r.method == "TM_IN" and r.score > 0.86
     assert np.hypot(r.u - uv[0], r.v - uv[1]) < 0.5
     # the rectangle's filter keeps the rim inside the template's footprint: TM-inside fails
     # (0.54 here) and the MF measures a centroid the rim pulls 2.7 px off
-    _, r_rect = _second(seq, TrackerParams(tr_hat_shape="rect"), img)
+    _, r_rect = _second(seq, TrackerParams(tr_register=False, tr_hat_shape="rect"), img)
     assert r_rect.detail.startswith("TM_IN:below_threshold(") and r_rect.score < 0.7
     assert r_rect.method == "MF" and np.hypot(r_rect.u - uv[0], r_rect.v - uv[1]) > 1.5
 
@@ -61,16 +65,16 @@ def test_only_the_tracking_window_takes_the_window_shape():
     tpl = np.full((11, 15), 200, np.uint8)
     tpl[3:8, 4:11] = 40
     exp_wh = (8.0, 5.0)
-    p = TrackerParams()
+    p = TrackerParams(tr_register=False)
     assert (p.hat_shape, p.tr_hat_shape) == ("rect", "lines")
     hat_win, _ = _tm_filter(tpl, exp_wh, p, window=True)
     hat_wide, raw_min = _tm_filter(tpl, exp_wh, p)
     assert hat_win[2:] == ("lines",) and len(hat_wide) == 2 and raw_min == p.tm_raw_min
     # 'same' follows hat_shape in both
-    q = TrackerParams(tr_hat_shape="same")
+    q = TrackerParams(tr_register=False, tr_hat_shape="same")
     assert _tm_filter(tpl, exp_wh, q, window=True) == _tm_filter(tpl, exp_wh, q)
-    r = TrackerParams(hat_shape="lines", tr_hat_shape="rect")
+    r = TrackerParams(tr_register=False, hat_shape="lines", tr_hat_shape="rect")
     assert len(_tm_filter(tpl, exp_wh, r, window=True)[0]) == 2
     assert _tm_filter(tpl, exp_wh, r)[0][2:] == ("lines",)
     with pytest.raises(ValueError, match="tr_hat_shape"):
-        TrackerParams(tr_hat_shape="disc")
+        TrackerParams(tr_register=False, tr_hat_shape="disc")

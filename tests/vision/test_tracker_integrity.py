@@ -23,6 +23,10 @@ BLOB_WH = (12.0, 4.0)
 FAINT = -45.0  # peak ≈ 16 σ above the background: above mf_min_snr 12, below mf_gate_snr 20
 SALIENT = -150.0  # ≈ 50 σ
 
+# The background registration (tr_register) is off here: vision_synth's backgrounds do not
+# move with the camera's rotation, so it would measure a motion the scene does not have
+# (tests/vision/test_tracker_register.py renders a world-fixed scene for it).
+
 
 @pytest.fixture(scope="module")
 def seq():
@@ -43,7 +47,7 @@ def _second_frame(seq, params, offset, contrast):
 
 @pytest.mark.parametrize("gate", [18.0, 0.0])
 def test_a_faint_blob_far_from_the_prediction_is_refused(seq, gate):
-    params = TrackerParams(mf_gate_px=gate)
+    params = TrackerParams(tr_register=False, mf_gate_px=gate)
     state, r = _second_frame(seq, params, (22.0, 8.0), FAINT)
     assert r.detail.startswith("TM_IN:below_threshold")
     if gate > 0:
@@ -57,13 +61,13 @@ def test_a_faint_blob_far_from_the_prediction_is_refused(seq, gate):
 
 
 def test_a_faint_blob_near_the_prediction_is_kept(seq):
-    _, r = _second_frame(seq, TrackerParams(), (4.0, 0.0), FAINT)
+    _, r = _second_frame(seq, TrackerParams(tr_register=False), (4.0, 0.0), FAINT)
     assert r.method == "MF" and "MF_GATE" not in r.detail
     assert 12.0 < r.snr < 20.0 and np.hypot(r.u - r.u_pr, r.v - r.v_pr) < 18.0
 
 
 def test_a_salient_blob_far_from_the_prediction_is_kept(seq):
-    _, r = _second_frame(seq, TrackerParams(), (22.0, 8.0), SALIENT)
+    _, r = _second_frame(seq, TrackerParams(tr_register=False), (22.0, 8.0), SALIENT)
     assert r.method == "MF" and r.snr >= 20.0 and "MF_GATE" not in r.detail
     assert np.hypot(r.u - r.u_pr, r.v - r.v_pr) > 18.0
 
@@ -73,7 +77,7 @@ def _blob(uv, snr):
 
 
 def test_gate_boundaries_and_missing_prediction():
-    params = TrackerParams(mf_gate_px=10.0, mf_gate_snr=20.0)
+    params = TrackerParams(tr_register=False, mf_gate_px=10.0, mf_gate_snr=20.0)
     steps: list[str] = []
     assert _mf_gate(_blob((110.0, 100.0), 15.0), 100.0, 100.0, params, steps).ok  # on the edge
     assert _mf_gate(_blob((100.0, 100.0), 15.0), 100.0, 100.0, params, steps).ok
@@ -87,12 +91,12 @@ def test_gate_boundaries_and_missing_prediction():
 
 
 def test_gate_parameters_are_validated():
-    assert TrackerParams().mf_gate_px == 18.0 and TrackerParams().mf_gate_snr == 20.0
-    p = TrackerParams().replace_from_strings(["mf_gate_px=0", "mf_gate_snr=30"])
+    assert TrackerParams(tr_register=False).mf_gate_px == 18.0 and TrackerParams(tr_register=False).mf_gate_snr == 20.0
+    p = TrackerParams(tr_register=False).replace_from_strings(["mf_gate_px=0", "mf_gate_snr=30"])
     assert p.mf_gate_px == 0.0 and p.mf_gate_snr == 30.0
     with pytest.raises(ValueError, match="mf_gate_px"):
-        TrackerParams(mf_gate_px=-1.0)
+        TrackerParams(tr_register=False, mf_gate_px=-1.0)
     with pytest.raises(ValueError, match="mf_gate_snr"):
-        TrackerParams(mf_gate_snr=-5.0)
+        TrackerParams(tr_register=False, mf_gate_snr=-5.0)
     with pytest.raises(ValueError, match="mf_gate_px"):
-        TrackerParams().replace_from_strings(["mf_gate_px=wide"])
+        TrackerParams(tr_register=False).replace_from_strings(["mf_gate_px=wide"])

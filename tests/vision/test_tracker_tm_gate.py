@@ -32,6 +32,10 @@ SELECT = template_db()
 FAR = (22.0, 8.0)  # ≈ 25 px from the prediction: beyond tm_gate_px = 18
 NEAR = (4.0, 0.0)  # ≈ 6 px
 
+# The background registration (tr_register) is off here: vision_synth's backgrounds do not
+# move with the camera's rotation, so it would measure a motion the scene does not have
+# (tests/vision/test_tracker_register.py renders a world-fixed scene for it).
+
 
 @pytest.fixture(scope="module")
 def seq():
@@ -68,7 +72,7 @@ def _dist(r):
 
 def test_a_far_ridge_match_unlike_the_template_is_refused(seq):
     img = _scene(seq, FAR)
-    state, r = _second_frame(seq, TrackerParams(), img)
+    state, r = _second_frame(seq, TrackerParams(tr_register=False), img)
     assert not r.declared and r.reason != "below_threshold"
     assert r.detail.startswith("TM_IN:tm_gated(")
     assert "TM_GATE:far(" in r.detail and "MF:" in r.detail and "TM_OUT:" in r.detail
@@ -76,7 +80,7 @@ def test_a_far_ridge_match_unlike_the_template_is_refused(seq):
     assert raw < 0.5  # unlike the template in grey levels
     assert state.mode == "track" and state.n_fail == 1  # an ordinary failure (N_d counts it)
     # The paper's TM-inside (gate off) takes it, and the track moves 25 px onto the glare.
-    _, r0 = _second_frame(seq, TrackerParams(tm_gate_px=0.0), img)
+    _, r0 = _second_frame(seq, TrackerParams(tr_register=False, tm_gate_px=0.0), img)
     assert r0.method == "TM_IN" and r0.score > 0.86 and _dist(r0) > 18.0
     assert "TM_GATE" not in r0.detail
 
@@ -84,28 +88,28 @@ def test_a_far_ridge_match_unlike_the_template_is_refused(seq):
 def test_only_far_non_distinct_grey_inconsistent_matches_are_refused(seq):
     # Refused by default (previous test); each of the three conditions alone spares it:
     # near the prediction ...
-    _, r = _second_frame(seq, TrackerParams(), _scene(seq, NEAR))
+    _, r = _second_frame(seq, TrackerParams(tr_register=False), _scene(seq, NEAR))
     assert r.method == "TM_IN" and _dist(r) < 18.0 and "TM_GATE" not in r.detail
     # ... a distinct peak (no rival: the target in front of a changed background) ...
-    _, r = _second_frame(seq, TrackerParams(), _scene(seq, FAR, rival=False))
+    _, r = _second_frame(seq, TrackerParams(tr_register=False), _scene(seq, FAR, rival=False))
     assert r.method == "TM_IN" and _dist(r) > 18.0 and "TM_GATE" not in r.detail
     # ... which tm_gate_g2 = 0 refuses too (every far, grey-inconsistent match) ...
-    _, r = _second_frame(seq, TrackerParams(tm_gate_g2=0.0), _scene(seq, FAR, rival=False))
+    _, r = _second_frame(seq, TrackerParams(tr_register=False, tm_gate_g2=0.0), _scene(seq, FAR, rival=False))
     assert r.detail.startswith("TM_IN:tm_gated(")
     # ... and grey levels that still resemble the template (no glare edge).
-    _, r = _second_frame(seq, TrackerParams(), _scene(seq, FAR, edge=False))
+    _, r = _second_frame(seq, TrackerParams(tr_register=False), _scene(seq, FAR, edge=False))
     assert r.method == "TM_IN" and _dist(r) > 18.0 and "TM_GATE" not in r.detail
     # A wider gate radius spares the far match as well.
-    _, r = _second_frame(seq, TrackerParams(tm_gate_px=30.0), _scene(seq, FAR))
+    _, r = _second_frame(seq, TrackerParams(tr_register=False, tm_gate_px=30.0), _scene(seq, FAR))
     assert r.method == "TM_IN" and "TM_GATE" not in r.detail
 
 
 def test_nofail_keeps_the_failure_count(seq):
     img = _scene(seq, FAR)
-    state, r = _second_frame(seq, TrackerParams(tm_gate_nofail=True), img)
+    state, r = _second_frame(seq, TrackerParams(tr_register=False, tm_gate_nofail=True), img)
     assert r.reason and r.detail.startswith("TM_IN:tm_gated(")
     assert state.mode == "track" and state.n_fail == 0
-    state, r = _second_frame(seq, TrackerParams(tm_gate_nofail=False), img)
+    state, r = _second_frame(seq, TrackerParams(tr_register=False, tm_gate_nofail=False), img)
     assert state.n_fail == 1
 
 
@@ -120,7 +124,7 @@ def test_gate_unit_boundaries():
     img = np.full((120, 160), 200, np.uint8)
     img[40:51, 73:88] = tpl  # a copy at u = 80, v = 45 ...
     img[:, 83:] = 40  # ... whose footprint straddles dark ground: grey-level NCC 0.46
-    params = TrackerParams()
+    params = TrackerParams(tr_register=False)
     exp_wh = (8.0, 5.0)
     at = (80.0, 45.0)
     steps: list[str] = []
@@ -134,9 +138,9 @@ def test_gate_unit_boundaries():
                         params, steps)  # no rival position at all
     assert not _tm_gate(_Frame(img), tpl, _match(at), float("nan"), 45.0, exp_wh, params, steps)
     assert not _tm_gate(_Frame(img), tpl, _match(at), 55.0, 45.0, exp_wh,
-                        TrackerParams(tm_gate_raw=-1.0), steps)  # every grey level passes
+                        TrackerParams(tr_register=False, tm_gate_raw=-1.0), steps)  # every grey level passes
     assert not _tm_gate(_Frame(img), tpl, _match(at), 55.0, 45.0, exp_wh,
-                        TrackerParams(tm_prefilter="none"), steps)  # γ is grey-level already
+                        TrackerParams(tr_register=False, tm_prefilter="none"), steps)  # γ is grey-level already
     assert steps == []
     # The copy in front of a uniform background resembles the template: kept.
     img2 = np.full((120, 160), 200, np.uint8)
@@ -166,18 +170,18 @@ def test_grey_ncc_at():
 
 
 def test_gate_parameters():
-    p = TrackerParams()
+    p = TrackerParams(tr_register=False)
     assert (p.tm_gate_px, p.tm_gate_raw, p.tm_gate_g2, p.tm_gate_nofail) == (18.0, 0.5, 0.6,
                                                                               False)
     q = p.replace_from_strings(["tm_gate_px=0", "tm_gate_raw=0.3", "tm_gate_g2=0.7",
                                 "tm_gate_nofail=true"])
     assert (q.tm_gate_px, q.tm_gate_raw, q.tm_gate_g2, q.tm_gate_nofail) == (0.0, 0.3, 0.7, True)
     with pytest.raises(ValueError, match="tm_gate_px"):
-        TrackerParams(tm_gate_px=-1.0)
+        TrackerParams(tr_register=False, tm_gate_px=-1.0)
     with pytest.raises(ValueError, match="tm_gate_raw"):
-        TrackerParams(tm_gate_raw=1.5)
+        TrackerParams(tr_register=False, tm_gate_raw=1.5)
     with pytest.raises(ValueError, match="tm_gate_g2"):
-        TrackerParams(tm_gate_g2=-0.1)
+        TrackerParams(tr_register=False, tm_gate_g2=-0.1)
 
 
 def _tie_scene():
@@ -196,13 +200,13 @@ def test_tie_gate_refuses_a_near_bump_whose_rival_looks_like_the_template():
     img, tpl = _tie_scene()
     bump, target = (80.0, 45.0), (40.0, 45.0)
     exp_wh = (8.0, 5.0)
-    params = TrackerParams()
+    params = TrackerParams(tr_register=False)
     assert params.tm_tie_g2 == 0.8
     m = MatchResult(True, 0.91, bump, bump, np.eye(2) * 0.01, -np.eye(2), False, 1, None,
                     score2=0.85, uv2=target)
     steps: list[str] = []
     # 10 px from the prediction: inside tm_gate_px, where the far gate never looks.
-    assert not _tm_gate(_Frame(img), tpl, m, 70.0, 45.0, exp_wh, TrackerParams(tm_tie_g2=0.0),
+    assert not _tm_gate(_Frame(img), tpl, m, 70.0, 45.0, exp_wh, TrackerParams(tr_register=False, tm_tie_g2=0.0),
                         steps)
     assert _tm_gate(_Frame(img), tpl, m, 70.0, 45.0, exp_wh, params, steps)
     assert steps[0] == "TM_IN:tm_gated(0.910)" and steps[1].startswith("TM_GATE:tie(")
@@ -222,7 +226,7 @@ def test_tie_gate_refuses_a_near_bump_whose_rival_looks_like_the_template():
     assert not _tm_gate(_Frame(img2), tpl, m, 70.0, 45.0, exp_wh, params, steps)
     assert steps == []
     with pytest.raises(ValueError, match="tm_tie_g2"):
-        TrackerParams(tm_tie_g2=-0.1)
+        TrackerParams(tr_register=False, tm_tie_g2=-0.1)
 
 
 def test_grey_rival_points_at_the_rival_only_when_the_grey_levels_do():
@@ -232,7 +236,7 @@ def test_grey_rival_points_at_the_rival_only_when_the_grey_levels_do():
     img, tpl = _tie_scene()
     bump, target = (80.0, 45.0), (40.0, 45.0)
     exp_wh = (8.0, 5.0)
-    params = TrackerParams(tm_rival_px=3.0)
+    params = TrackerParams(tr_register=False, tm_rival_px=3.0)
     m = MatchResult(True, 0.91, bump, bump, np.eye(2) * 0.01, -np.eye(2), False, 1, None,
                     score2=0.90, uv2=target)
     steps: list[str] = []
@@ -256,10 +260,10 @@ def test_grey_rival_points_at_the_rival_only_when_the_grey_levels_do():
     assert _grey_rival(_Frame(img), tpl, m_none, 52.0, 45.0, exp_wh, params, steps) is None
     assert _grey_rival(_Frame(img), tpl, m, float("nan"), 45.0, exp_wh, params, steps) is None
     assert _grey_rival(_Frame(img), tpl, m, 52.0, 45.0, exp_wh,
-                       TrackerParams(tm_rival_px=3.0, tm_prefilter="none"), steps) is None
+                       TrackerParams(tr_register=False, tm_rival_px=3.0, tm_prefilter="none"), steps) is None
     assert steps == []
     with pytest.raises(ValueError, match="tm_rival_px"):
-        TrackerParams(tm_rival_px=-1.0)
+        TrackerParams(tr_register=False, tm_rival_px=-1.0)
 
 
 def test_the_mf_measures_the_grey_consistent_rival_of_an_ambiguous_match(seq, monkeypatch):
@@ -288,9 +292,9 @@ def test_the_mf_measures_the_grey_consistent_rival_of_an_ambiguous_match(seq, mo
                                    score2=0.92, uv2=tgt)
 
     monkeypatch.setattr(trk, "_match", ambiguous)
-    _, r0 = _second_frame(seq, TrackerParams(tm_rival_px=0.0), img)
+    _, r0 = _second_frame(seq, TrackerParams(tr_register=False, tm_rival_px=0.0), img)
     assert not r0.declared and "TM_IN:tm_ambiguous" in r0.detail and "MF:mf_ambiguous(2)" in r0.detail
-    assert TrackerParams().tm_rival_px == 3.0
-    _, r = _second_frame(seq, TrackerParams(), img)
+    assert TrackerParams(tr_register=False).tm_rival_px == 3.0
+    _, r = _second_frame(seq, TrackerParams(tr_register=False), img)
     assert r.method == "MF" and "TM_RIVAL:(" in r.detail
     assert np.hypot(r.u - tgt[0], r.v - tgt[1]) < 0.5

@@ -19,6 +19,10 @@ from vision.tracker import TargetInput, Tracker, TrackState, track_target
 CAM = camera()
 SELECT = template_db()
 
+# The background registration (tr_register) is off here: vision_synth's backgrounds do not
+# move with the camera's rotation, so it would measure a motion the scene does not have
+# (tests/vision/test_tracker_register.py renders a world-fixed scene for it).
+
 
 # ------------------------------------------------------------------ second_peak / score2
 def test_second_peak_ignores_the_main_lobe_and_nan():
@@ -73,7 +77,7 @@ def _track_state(seq, params):
 
 @pytest.mark.parametrize("unique", [True, False])
 def test_a_twin_in_the_window_makes_tm_inside_ambiguous(seq, unique):
-    params = TrackerParams(tm_unique=unique)
+    params = TrackerParams(tr_register=False, tm_unique=unique)
     s = _track_state(seq, params)
     uv = seq["uv"][1, 0]
     rng = np.random.default_rng(3)
@@ -103,7 +107,7 @@ def _twin_frame(seq, at_target, beside, size_beside):
 @pytest.mark.parametrize("margin", [0.02, 0.0])
 def test_a_clear_best_peak_at_the_prediction_resolves_the_ambiguity(seq, margin):
     """tm_resolve_margin: the template's best fit is also where the motion predicts it."""
-    params = TrackerParams(tm_resolve_margin=margin)
+    params = TrackerParams(tr_register=False, tm_resolve_margin=margin)
     s = _track_state(seq, params)
     uv = seq["uv"][1, 0]
     img = _twin_frame(seq, tuple(uv), (uv[0] + 20, uv[1]), (13.0, 9.0))
@@ -119,7 +123,7 @@ def test_a_clear_best_peak_at_the_prediction_resolves_the_ambiguity(seq, margin)
 def test_the_ambiguity_stays_when_the_prediction_favours_the_rival_or_has_coasted(seq):
     import dataclasses
 
-    params = TrackerParams(tm_resolve_margin=0.02)
+    params = TrackerParams(tr_register=False, tm_resolve_margin=0.02)
     s = _track_state(seq, params)
     uv = seq["uv"][1, 0]
     args = (seq["t"][1],)
@@ -146,7 +150,7 @@ def test_an_update_on_a_ridge_is_refused(shape):
     from vision.tracker import _distinct_update, _make_frame
 
     rng = np.random.default_rng(4)
-    params = TrackerParams(tr_hat_shape=shape)
+    params = TrackerParams(tr_register=False, tr_hat_shape=shape)
     bounds = (300.0, 349.0, 215.0, 264.0)
     exp_wh = (10.0, 6.7)
     bg = background((480, 752), rng, 170.0, 0.0)
@@ -192,7 +196,7 @@ def seq2():
 
 
 def test_a_lone_detection_of_the_other_target_is_refused(seq2):
-    trk = Tracker()
+    trk = Tracker(TrackerParams(tr_register=False))
     for k in range(3):  # both tracked; their common offset measured − hint is remembered
         out = trk.step(*_two(seq2, k, _frame_with(seq2, k, [0, 1])))
         assert out["a"].declared and out["b"].declared
@@ -223,7 +227,7 @@ def test_a_lone_detection_without_a_known_offset_is_not_trusted(seq2):
 
 
 def test_a_track_that_jumps_to_the_other_target_is_refused(seq2):
-    trk = Tracker(TrackerParams(W_out_scale=0.0, tm_out_outside_fov=True))
+    trk = Tracker(TrackerParams(tr_register=False, W_out_scale=0.0, tm_out_outside_fov=True))
     for k in range(2):
         out = trk.step(*_two(seq2, k, _frame_with(seq2, k, [0, 1])))
         assert out["a"].declared and out["b"].declared
@@ -238,10 +242,10 @@ def test_a_track_that_jumps_to_the_other_target_is_refused(seq2):
 
 
 def test_assoc_memory_is_a_validated_parameter():
-    assert TrackerParams().assoc_memory_s == 10.0
+    assert TrackerParams(tr_register=False).assoc_memory_s == 10.0
     with pytest.raises(ValueError, match="assoc_memory_s"):
-        TrackerParams(assoc_memory_s=-1.0)
-    assert TrackerParams().replace_from_strings(["tm_unique=false"]).tm_unique is False
+        TrackerParams(tr_register=False, assoc_memory_s=-1.0)
+    assert TrackerParams(tr_register=False).replace_from_strings(["tm_unique=false"]).tm_unique is False
 
 
 # ------------------------------------------------------------------ det_mf_confirm
@@ -262,9 +266,9 @@ def _detect(seq, img, params):
 
 def test_det_mf_confirm_accepts_a_gated_peak_the_mf_confirms(seq):
     img = _on_a_step(seq)
-    _, off = _detect(seq, img, TrackerParams())
+    _, off = _detect(seq, img, TrackerParams(tr_register=False))
     assert off.reason == "below_threshold" and off.score < 0.5  # the grey-level gate
-    s, on = _detect(seq, img, TrackerParams(det_mf_confirm=True))
+    s, on = _detect(seq, img, TrackerParams(tr_register=False, det_mf_confirm=True))
     assert on.method == "DET" and on.detail.endswith(":mf_confirmed"), on.detail
     uv = seq["uv"][0, 0]
     assert np.hypot(on.u - uv[0], on.v - uv[1]) < 0.5 and s.mode == "track"
@@ -272,19 +276,19 @@ def test_det_mf_confirm_accepts_a_gated_peak_the_mf_confirms(seq):
 
 def test_det_mf_confirm_needs_a_unique_peak(seq):
     # A look-alike in the same stripe: the ungated peak is not unique, nothing is declared.
-    _, r = _detect(seq, _on_a_step(seq, twin=True), TrackerParams(det_mf_confirm=True))
+    _, r = _detect(seq, _on_a_step(seq, twin=True), TrackerParams(tr_register=False, det_mf_confirm=True))
     assert not r.declared and r.reason == "below_threshold"
 
 
 def test_det_mf_confirm_needs_the_mf_to_agree(seq):
     # MF unable to confirm (its SNR requirement out of reach): nothing is declared.
-    _, r = _detect(seq, _on_a_step(seq), TrackerParams(det_mf_confirm=True, mf_min_snr=1e4))
+    _, r = _detect(seq, _on_a_step(seq), TrackerParams(tr_register=False, det_mf_confirm=True, mf_min_snr=1e4))
     assert not r.declared and r.reason == "below_threshold"
 
 
 # ------------------------------------------------------------------ assoc_hint_check off
 def test_without_the_hint_check_a_lone_detection_takes_the_other_target(seq2):
-    trk = Tracker(TrackerParams(assoc_hint_check=False))
+    trk = Tracker(TrackerParams(tr_register=False, assoc_hint_check=False))
     out = trk.step(*_two(seq2, 0, _frame_with(seq2, 0, [1]), _no_template))
     # Only b is in the image; a alone is detected on it (the identity swap the check stops).
     assert out["a"].declared
@@ -295,8 +299,8 @@ def test_without_the_hint_check_a_lone_detection_takes_the_other_target(seq2):
 # ------------------------------------------------------------------ recenter='anchor'
 def test_anchor_recentring_cuts_updates_on_the_database_template():
     seq = make_sequence(np.random.default_rng(12), n=10)
-    params = TrackerParams(tau_upd=0.999, recenter="anchor")  # renew at every TM-inside
-    trk = Tracker(params)
+    params = TrackerParams(tr_register=False, tau_upd=0.999, recenter="anchor")  # renew at every TM-inside
+    trk = Tracker(params if params is not None else TrackerParams(tr_register=False))
     errs, notes = [], []
     for k in range(10):
         r = trk.step(seq["t"][k], seq["frames"][k], CAM, C_BC, seq["C_nb"][k],
@@ -333,7 +337,7 @@ def _mf_frame():
 
 def _run_mf(params):
     seq, frames = _mf_frame()
-    trk = Tracker(params)
+    trk = Tracker(params if params is not None else TrackerParams(tr_register=False))
     for k in range(5):
         r = trk.step(seq["t"][k], frames[k], CAM, C_BC, seq["C_nb"][k],
                      {"d1": TargetInput(SELECT, seq["rho_n"][k][0])})["d1"]
@@ -342,7 +346,7 @@ def _run_mf(params):
 
 @pytest.mark.parametrize("snr_bar, accepted", [(0.0, False), (5.0, True), (1e4, False)])
 def test_mf_verify_snr_exempts_salient_blobs(snr_bar, accepted):
-    base = TrackerParams(tm_prefilter="none")
+    base = TrackerParams(tr_register=False, tm_prefilter="none")
     plain = _run_mf(base)
     assert plain.method == "MF" and plain.snr > 5.0, plain.detail  # the MF rescue
     # An impossible resemblance bar refuses the blob, unless its SNR exempts it.
@@ -351,4 +355,4 @@ def test_mf_verify_snr_exempts_salient_blobs(snr_bar, accepted):
     if not accepted:
         assert "MF_VERIFY:below(" in r.detail
     with pytest.raises(ValueError, match="mf_verify_snr"):
-        TrackerParams(mf_verify_snr=-1.0)
+        TrackerParams(tr_register=False, mf_verify_snr=-1.0)
