@@ -1166,8 +1166,7 @@ def _carried(state: TrackState, hint, u_pr: float, v_pr: float, in_image: bool, 
              carry: float, cam: PinholeCamera, reg: bool = False):
     """The prediction plus the carried innovation rate (``tr_innov_carry``, or
     ``reg_innov_carry`` for a registered prediction): (u, v, in_image)."""
-    if reg:
-        in_image = bool(hint.in_front) and bool(cam.in_image(np.array([u_pr, v_pr])))
+    moved = reg
     if carry > 0 and np.isfinite(dt) and dt > 0:
         # beyond the paper: the part of the target's image motion that eq. (4) left
         # unexplained at the last measurement (autopilot attitude-rate error, relative
@@ -1176,6 +1175,8 @@ def _carried(state: TrackState, hint, u_pr: float, v_pr: float, in_image: bool, 
         ru, rv = _carried_rate(state.innov_rate, state.innov_rate_prev)
         u_pr += carry * ru * dt
         v_pr += carry * rv * dt
+        moved = True
+    if moved:  # the prediction is no longer eq. (4)'s: is it still in the image?
         in_image = bool(hint.in_front) and bool(cam.in_image(np.array([u_pr, v_pr])))
     return u_pr, v_pr, in_image
 

@@ -61,6 +61,13 @@ def test_replace_from_strings_empty_is_identity():
         ("scale_adapt=maybe", ["scale_adapt", "maybe"]),
         ("se_scale=0.5", ["se_scale"]),
         ("scale_tol=-0.1", ["scale_tol"]),
+        ("reg_patch_w=2", ["reg_patch_w", ">= 3"]),
+        ("reg_radius_px=1", ["reg_radius_px", ">= 3/3/2"]),
+        ("reg_prior_px=0", ["reg_prior_px", "> 0"]),
+        ("reg_min_score=-0.1", ["reg_min_score"]),
+        ("mf_near_snr=-1", ["mf_near_snr"]),
+        ("mf_near_chain=-1", ["mf_near_chain"]),
+        ("tr_register=sometimes", ["tr_register", "sometimes"]),
     ],
 )
 def test_replace_from_strings_errors_name_the_key(item, words):
