@@ -30,14 +30,16 @@ the folder is absent; read in place, never copied). Templates: ``--templates DB`
 shipped ``data/templates``, else a development database built from flights simulated with
 seeds 7101–7103 into ``benchmarks/out/templates``.
 
-On a real sequence ours is timed twice, before and after the peers, and the mean is reported
-(both runs are kept in the JSON): the machine's load then weighs on both sides alike.
+On a real sequence ours and the peers run in ``--rounds`` alternating rounds (default 3: ours,
+peers, ours, peers, ...) and each tracker's ms/frame is the median of its rounds (every run is
+kept in the JSON): the machine's load then weighs on both sides alike, and one slow run on a
+shared machine moves neither side.
 ``--seeds N`` also runs ours with hint seeds 1…N−1 (the hint errors are random: CD range).
 
 Usage::
 
     python benchmarks/bench_tracker.py [--flights DIR ...] [--templates DB] [--no-sim]
-        [--no-real] [--duration S] [--seeds N]
+        [--no-real] [--duration S] [--rounds R] [--seeds N]
 
 Prints a table and writes ``benchmarks/out/bench_tracker.json``.
 """
@@ -262,34 +264,49 @@ def bench_flight(py: Path, flight: Path, templates: str) -> dict:
             "opencv_peers": peers["opencv"]}
 
 
-def bench_real(py: Path, video: Path, gt: Path, seeds: int = 1) -> dict:
-    """One real sequence: ours (hint seed 0, timed before and after the peers so that the
-    two sides share the machine's load), the peers, and ours on further hint seeds."""
+def bench_real(py: Path, video: Path, gt: Path, seeds: int = 1, rounds: int = 3) -> dict:
+    """One real sequence: ``rounds`` alternating rounds of ours (hint seed 0) and the peers, each
+    tracker's ms/frame the median over its rounds (every run is kept in the JSON), so that the
+    machine's load weighs on both sides alike and one slow run moves neither; then ours on
+    further hint seeds."""
+    import statistics
+
     import numpy as np
 
     from coopnav.pipeline.realseq import read_ground_truth, run_sequence, truth_centres
 
     boxes = read_ground_truth(gt)
-    results, metrics = run_sequence(video, gt)
-    n = len(results)
+    ours_runs, peer_runs, metrics, peers = [], [], None, None
+    for _ in range(max(1, int(rounds))):
+        results, m = run_sequence(video, gt)
+        ours_runs.append(m["ms_per_frame"])
+        if metrics is None:  # the tracks are deterministic: the first round's are scored
+            metrics, res0 = m, results
+        p = _run_peers(py, {"video": str(video), "start": 0, "box": list(boxes[0])},
+                       video.stem)
+        peer_runs.append({k: r["ms_per_frame"] for k, r in p["peers"].items()})
+        peers = peers or p
+    for name, r in peers["peers"].items():
+        r["ms_per_frame_runs"] = [pr[name] for pr in peer_runs]
+        r["ms_per_frame"] = statistics.median(r["ms_per_frame_runs"])
+    n = len(res0)
     tc = truth_centres(boxes[:n])
     fov = np.all(np.isfinite(boxes[:n]), axis=1)
-    res = results[1:]
-    peers = _run_peers(py, {"video": str(video), "start": 0, "box": list(boxes[0])}, video.stem)
-    _, again = run_sequence(video, gt)
-    ms = 0.5 * (metrics["ms_per_frame"] + again["ms_per_frame"])
+    res = res0[1:]
     ours = _score([r.declared for r in res], [r.u for r in res], [r.v for r in res], fov[1:],
-                  tc[1:, 0], tc[1:, 1], ms)
-    ours["ms_per_frame_runs"] = [metrics["ms_per_frame"], again["ms_per_frame"]]
+                  tc[1:, 0], tc[1:, 1], statistics.median(ours_runs))
+    ours["ms_per_frame_runs"] = ours_runs
     ours["params"] = metrics.get("params", {})
     per_seed = [{"seed": 0, "CD": metrics["CD"], "FA_WD": metrics["FA_WD"]}]
     for sd in range(1, max(1, int(seeds))):
         _, m = run_sequence(video, gt, seed=sd)
         per_seed.append({"seed": sd, "CD": m["CD"], "FA_WD": m["FA_WD"]})
     ours["seeds"] = per_seed
-    return {"sequence": str(video), "kind": "real", "ours": ours,
-            **_peer_scores(peers, fov[1:], tc[1:, 0], tc[1:, 1]),
-            "opencv_peers": peers["opencv"]}
+    scores = _peer_scores(peers, fov[1:], tc[1:, 0], tc[1:, 1])
+    for name in scores:
+        scores[name]["ms_per_frame_runs"] = peers["peers"][name]["ms_per_frame_runs"]
+    return {"sequence": str(video), "kind": "real", "rounds": len(ours_runs), "ours": ours,
+            **scores, "opencv_peers": peers["opencv"]}
 
 
 def _clean(o):
@@ -341,6 +358,9 @@ def main(argv: list[str]) -> int:
                     help="duration of the flights simulated here, s")
     ap.add_argument("--no-sim", action="store_true", help="skip the simulated flights")
     ap.add_argument("--no-real", action="store_true", help="skip the real sequences")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="real sequences: alternating rounds of ours and the peers (median "
+                         "ms/frame of each)")
     ap.add_argument("--seeds", type=int, default=1,
                     help="real sequences: also run ours on hint seeds 1..N-1 (CD range)")
     args = ap.parse_args(argv)
@@ -360,7 +380,7 @@ def main(argv: list[str]) -> int:
             for video in sorted(REAL.glob("seq*.avi")):
                 gt = video.with_name(f"{video.stem}_gt.txt")
                 if gt.exists():
-                    rows.append(bench_real(py, video, gt, args.seeds))
+                    rows.append(bench_real(py, video, gt, args.seeds, args.rounds))
         else:
             notes.append(f"real sequences skipped: {REAL} is absent")
     _print(rows)
