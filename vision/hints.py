@@ -304,6 +304,31 @@ def predict_detection(rho_n, C_nb, C_bc, camera: PinholeCamera) -> DetectionHint
     )
 
 
+def _aligned_rate(rate: np.ndarray, rho_prev: np.ndarray, los_n: np.ndarray) -> np.ndarray:
+    """``rate`` turned by the smallest rotation taking ``rho_prev``'s direction onto ``los_n``
+    (Rodrigues, ``R = I + [c]× + [c]×² / (1 + d)``, ``c = a × b``, ``d = a · b``); unchanged for
+    a zero ``rho_prev`` or opposite directions (no unique smallest rotation)."""
+    a = rho_prev.tolist()
+    na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    b = np.asarray(los_n, dtype=float).reshape(-1)
+    if b.shape != (3,) or rate.shape != (3,) or na == 0.0:
+        return rate
+    ax, ay, az = a[0] / na, a[1] / na, a[2] / na
+    bx, by, bz = b.tolist()
+    nb = math.sqrt(bx * bx + by * by + bz * bz)
+    bx, by, bz = bx / nb, by / nb, bz / nb
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    d = ax * bx + ay * by + az * bz
+    if d <= -1.0 + 1e-9:
+        return rate
+    vx, vy, vz = rate.tolist()
+    # c × v, then c × (c × v)
+    wx, wy, wz = cy * vz - cz * vy, cz * vx - cx * vz, cx * vy - cy * vx
+    ux, uy, uz = cy * wz - cz * wy, cz * wx - cx * wz, cx * wy - cy * wx
+    k = 1.0 / (1.0 + d)
+    return np.array([vx + wx + k * ux, vy + wy + k * uy, vz + wz + k * uz])
+
+
 def predict_tracking(
     los_c_prev,
     C_nb_prev,
@@ -313,6 +338,7 @@ def predict_tracking(
     rho_n_rate=None,
     dt: float | None = None,
     range_m=None,
+    rho_n_prev=None,
 ) -> TrackingHint:
     """Predict the target's pixel at frame k from its LOS at frame k−1 and the attitude change.
 
@@ -346,6 +372,13 @@ def predict_tracking(
         Time from frame k−1 to frame k, s (>= 0).
     range_m : float or array_like, shape (...), optional
         Tracker–target range at frame k−1, m (> 0).
+    rho_n_prev : array_like, shape (3,), optional
+        The hinted relative position at frame k−1, NED, m (beyond the paper). With the
+        extension, ``rho_n_rate`` is first turned by the rotation that takes this direction
+        onto the measured one, ``los_n_prev``: the velocity and the measured LOS then share
+        one frame. Without it, an autopilot heading error ψ turns the measured LOS but not
+        the velocity, and ``sin ψ`` of the radial velocity shows up as apparent motion across
+        the image (ft2: 10–15 px a frame at 1 Hz where the target moved 2 px).
 
     Returns
     -------
@@ -387,6 +420,8 @@ def predict_tracking(
         )
     if all(extension):
         rate = _finite_array("rho_n_rate", rho_n_rate, (3,))
+        if rho_n_prev is not None:
+            rate = _aligned_rate(rate, _finite_array("rho_n_prev", rho_n_prev, (3,)), los_n)
         dt_s = _finite_scalar("dt", dt)
         if dt_s < 0.0:
             raise ValueError(f"dt: {dt_s} s must be >= 0")

@@ -338,14 +338,15 @@ class TrackerParams:
         nothing above τ_det, the detector searches a stripe ``det_widen`` times taller (same
         template, same threshold; ``1`` = the paper's stripe only, beyond the paper). The
         autopilot's tilt error after a turn puts the target 50–270 px off the hinted row, out
-        of the paper's 100 px stripe for tens of frames; the first search after a deletion
-        still uses the paper's stripe, where clutter has fewer chances to pass τ_det.
+        of the paper's 100 px stripe for tens of frames; with ``det_widen_deleted`` off, the
+        first search after a deletion still uses the paper's stripe.
         Measured (docs/vision.md §8.0.8): ft2 CD 80.2 → 86.4 % mean on four flights, ft1
         7822 95.7 → 99.5 %, FA+WD unchanged within one frame, the real sequences identical.
     det_widen_after : int
         Number of consecutive failed searches (no match, below τ_det, at the border) after
         which the detector widens its stripe (``det_widen``); an empty or off-image stripe
-        does not count. Reset by a detection and by a track deletion.
+        does not count. Reset by a detection, and by a track deletion unless
+        ``det_widen_deleted``.
     det_memory : bool
         When a track is deleted, remember its last image template; the detector tries it
         besides the database template (the higher γmax wins, same threshold τ_det). After a
@@ -485,6 +486,37 @@ class TrackerParams:
         background, so a chain of such fixes could follow a static clutter blob.
     mf_near_cov_px : float
         Standard deviation added per axis to the covariance of a fix taken by the rule, px.
+    reg_lock_px : float
+        Delete a track that follows the background (beyond the paper; needs
+        ``tr_register``). A measurement is tested when the hinted relative motion since the
+        last one is at least ``reg_lock_min_px``: the background under the last measurement
+        is registered again without the target (a hole of three target sizes,
+        :func:`vision.registration.register_background` ``hole_wh``), and two hypotheses are
+        weighed with the registration's, the measurement's and ``reg_lock_sigma_px`` of
+        covariance — the measurement on that background point (clutter) or on that point
+        plus the hinted relative motion (the target). Clutter when the first is inside its
+        95 % χ²(2) region, the second outside its 99.9 % one and the measurement within
+        ``reg_lock_px`` of the point (``REG_LOCK(n:glued/rel)`` in ``detail``); at the
+        ``reg_lock_n``-th such measurement in a row the track is deleted (reason
+        ``background_lock``, ``TRACK_DELETED(lock)``). 0: off.
+    reg_lock_min_px, reg_lock_sigma_px : float
+        The smallest hinted relative motion tested, px, and its 1σ per axis (the relative
+        velocity's error and the clutter's own parallax), px.
+    reg_lock_n : int
+        Consecutive clutter measurements that delete the track.
+    tr_rel_align : bool
+        Turn the hinted relative velocity with the measured LOS before ``tr_relative_motion``
+        adds it (:func:`vision.hints.predict_tracking` ``rho_n_prev``; beyond the paper):
+        the velocity is given in NED, the measured LOS is taken to NED with the autopilot's
+        heading, which may be tens of degrees off; unaligned, ``sin ψ`` of the radial
+        velocity appears as motion across the image (ft2 7814: 12.5 px a frame where the
+        target moved 2.3 px).
+    det_widen_deleted : bool
+        A track deletion leaves ``det_widen_after`` failed searches behind, so that the first
+        search after it already uses the taller stripe (``det_widen``).
+    det_full_after : int
+        After this many consecutive failed searches, the detector searches every row of the
+        image (the hinted template, τ_det). 0: off.
     tm_gate_nofail : bool
         A frame whose TM-inside match was refused by ``tm_gate_px`` and which found nothing
         else does not count towards ``N_d`` (beyond the paper). Off: on the tuning flights it
@@ -555,6 +587,13 @@ class TrackerParams:
     det_memory: bool = False
     det_widen: float = 3.0
     det_widen_after: int = 1
+    det_widen_deleted: bool = True
+    det_full_after: int = 2
+    reg_lock_px: float = 3.0
+    tr_rel_align: bool = True
+    reg_lock_min_px: float = 8.0
+    reg_lock_sigma_px: float = 2.0
+    reg_lock_n: int = 2
     tr_anchor: bool = False
     mf_verify_min: float = -1.0
     mf_verify_snr: float = 0.0
@@ -609,7 +648,7 @@ class TrackerParams:
         positive = ("W_v_det", "W_u_tr", "W_v_tr", "N_d", "n_BH", "target_span_m",
                     "target_aspect", "tm_cov_scale", "mf_cov_scale", "tau_pix", "mf_max_blob_frac",
                     "det_candidates", "assoc_tol_px", "det_templates", "det_widen_after",
-                    "mf_chain_n", "reg_prior_px")
+                    "mf_chain_n", "reg_prior_px", "reg_lock_n")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be > 0")
@@ -621,7 +660,8 @@ class TrackerParams:
                         "tm_rival_px", "mf_dominant", "mf_chain_gamma",
                         "tr_innov_carry", "tm_resolve_margin", "mf_near_px", "mf_near_snr", "mf_near_chain",
                         "mf_near_cov_px",
-                        "reg_innov_carry", "reg_min_score")
+                        "reg_innov_carry", "reg_min_score", "det_full_after", "reg_lock_px",
+                        "reg_lock_min_px", "reg_lock_sigma_px")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")

@@ -119,6 +119,7 @@ def register_background(
     floor_px: float = 0.3,
     cell_px: float = 3.0,
     valid_mask: np.ndarray | None = None,
+    hole_wh: tuple[int, int] = (0, 0),
 ) -> Registration:
     """Where did the background at ``uv_ref`` of ``ref_image`` go in ``image``?
 
@@ -149,6 +150,10 @@ def register_background(
     valid_mask : ndarray of bool, shape (H, W), optional
         ``False`` marks pixels that are not scene (burned-in text, which does not move with the
         background): a patch or search that touches them is ``'masked'``.
+    hole_wh : (w, h)
+        A rectangle of that size at the patch's centre is left out of the match, px (0: none).
+        With the target there, the background alone is registered: on a flat sky the target
+        is the patch's only structure and would otherwise be registered itself.
 
     Returns
     -------
@@ -186,10 +191,17 @@ def register_background(
                                        and valid_mask[cv0:cv1, cu0:cu1].all()):
         return _fail("masked")
     patch_f = ref_image[v0:v0 + ph, u0:u0 + pw].astype(np.float32, copy=False)
-    if float(patch_f.std()) < min_std:
+    hw, hh = min(int(hole_wh[0]), pw - 2), min(int(hole_wh[1]), ph - 2)
+    mask = None
+    if hw > 0 and hh > 0:
+        mask = np.ones((ph, pw), np.float32)
+        mask[(ph - hh) // 2:(ph - hh) // 2 + hh, (pw - hw) // 2:(pw - hw) // 2 + hw] = 0.0
+        if float(patch_f[mask > 0].std()) < min_std:
+            return _fail("flat_patch")
+    elif float(patch_f.std()) < min_std:
         return _fail("flat_patch")
     region = image[cv0:cv1, cu0:cu1].astype(np.float32, copy=False)
-    R = cv2.matchTemplate(region, patch_f, cv2.TM_CCOEFF_NORMED)
+    R = cv2.matchTemplate(region, patch_f, cv2.TM_CCOEFF_NORMED, mask=mask)
     R = np.where(np.isfinite(R), R, -1.0)
     j, i = np.unravel_index(int(np.argmax(R)), R.shape)  # row (v), column (u)
     score = float(R[j, i])

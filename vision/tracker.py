@@ -128,6 +128,8 @@ STATUSES = ("detected", "tracked", "lost", "not_in_fov")
 METHODS = ("DET", "TM_IN", "MF", "TM_OUT", "NONE")
 _STRUCTURAL = ("nan_hint", "window_outside_image", "target_at_border", "masked")
 _NAN = float("nan")
+_CHI2_2_95 = 5.991  # χ²(2) quantiles: 95 %, 99.9 % (reg_lock_px)
+_CHI2_2_999 = 13.816
 
 TemplateSelector = Callable[[float], "tuple[np.ndarray, float] | None"]
 
@@ -309,6 +311,7 @@ class TrackState:
     n_mf: int = 0
     ref_image: np.ndarray | None = None
     ref_uv: tuple = (_NAN, _NAN)
+    n_lock: int = 0
 
 
 @dataclass(frozen=True)
@@ -633,8 +636,10 @@ def _detect_prepare(state: TrackState, frame: _Frame, name: str, target: TargetI
     W_v = params.W_v_det
     if params.det_widen > 1 and state.n_det_fail >= params.det_widen_after:
         W_v = int(round(params.det_widen * params.W_v_det))
+    if params.det_full_after > 0 and state.n_det_fail >= params.det_full_after:
+        W_v = 0  # every row (det_full_after)
     try:
-        rows = stripe_rows(v_pr, W_v, H)
+        rows = stripe_rows(v_pr, W_v, H) if W_v > 0 else stripe_rows((H - 1) / 2.0, H, H)
     except ValueError:
         rows = None
     if rows is None or rows.empty:
@@ -1283,6 +1288,8 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                 rate = (rho - state.rho_n) / dt
             if rate is not None:
                 kw = dict(rho_n_rate=rate, dt=dt, range_m=float(np.linalg.norm(state.rho_n)))
+                if params.tr_rel_align:
+                    kw["rho_n_prev"] = state.rho_n
         hint = predict_tracking(state.los_c, state.C_nb, frame.C_nb, frame.C_bc, cam, **kw)
     except ValueError as exc:
         structural = "nan_hint"
@@ -1485,6 +1492,14 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
         if np.isfinite(a_score):
             last_score = a_score if not np.isfinite(last_score) else max(last_score, a_score)
 
+    n_lock = 0
+    if result is not None and registered is not None and params.reg_lock_px > 0:
+        n_lock = _lock_test(state, frame, params, hint, registered, result, exp_wh, steps)
+        if n_lock >= params.reg_lock_n:
+            return _deleted(state, params, state.memory, state.memory_range_m), _none(
+                frame, name, "lost", "background_lock",
+                ";".join(steps) + ";TRACK_DELETED(lock)", u_pr, v_pr, range_m,
+                float(result[3]) if np.isfinite(result[3]) else _NAN)
     detail = ";".join(steps)
     if result is not None:
         method, uv, cov, score, snr, updated, src, src_range = result
@@ -1496,7 +1511,7 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                       range_m=range_m, n_fail=0, n_upd=state.n_upd + int(updated),
                       template_cov=tpl_cov,
                       rho_n_rate=_ro(rate_now) if rate_now is not None else None,
-                      n_mf=state.n_mf + 1 if method == "MF" else 0,
+                      n_mf=state.n_mf + 1 if method == "MF" else 0, n_lock=n_lock,
                       ref_image=frame.image, ref_uv=(float(uv[0]), float(uv[1])),
                       **_innov_update(state, method, uv, u_eq4, v_eq4, dt_prev))
         return new, res
@@ -1555,7 +1570,73 @@ def _register(state: TrackState, frame: _Frame, params: TrackerParams, steps: li
         steps.append(f"REG:{reg.reason}")
         return None
     steps.append(f"REG:ok({reg.score:.3f},{reg.shift[0]:+.1f},{reg.shift[1]:+.1f})")
-    return reg.shift
+    # (the shift, then where the background under the last measurement went: reg_lock_px)
+    return (float(reg.shift[0]), float(reg.shift[1]), float(bg.u_pr) + float(reg.shift[0]),
+            float(bg.v_pr) + float(reg.shift[1]))
+
+
+def _lock_test(state: TrackState, frame: _Frame, params: TrackerParams, hint, registered,
+               result, exp_wh, steps: list) -> int:
+    """``reg_lock_px``: the track's count of clutter measurements in a row after this one.
+
+    The measurement sits where the background under the last one went although the hinted
+    relative motion moved the target off it: the track follows clutter of the background (the
+    registration moves the prediction with it, and the innovation carry learns the rest).
+    Two hypotheses for the measurement, weighed with the registration's, the measurement's and
+    ``reg_lock_sigma_px`` of covariance: on the background point (clutter), or on that point
+    plus the hinted relative motion (the target). ``REG_LOCK(n:glued/rel)`` in ``steps``.
+    """
+    # registered: (shift u, shift v, background point u, v); the hinted relative motion is
+    # eq. (4) with the velocity minus eq. (4) without it
+    rel = np.array([float(hint.u_pr) + registered[0] - registered[2],
+                    float(hint.v_pr) + registered[1] - registered[3]])
+    if not float(np.hypot(*rel)) >= params.reg_lock_min_px:
+        return 0
+    # the background without the target (on a flat sky the target is the patch's only
+    # structure, and the ordinary registration followed it)
+    bg = _background_point(state, frame, params, exp_wh)
+    if bg is None:
+        return 0
+    uv, cov_uv = result[1], result[2]
+    S = bg[2] + np.asarray(cov_uv, float) + params.reg_lock_sigma_px ** 2 * np.eye(2)
+    Si = np.linalg.inv(S)
+    e_lock = np.array([float(uv[0]) - bg[0], float(uv[1]) - bg[1]])
+    e_tgt = e_lock - rel
+    glued = float(np.hypot(*e_lock))
+    if not (float(e_lock @ Si @ e_lock) <= _CHI2_2_95 and float(e_tgt @ Si @ e_tgt) >= _CHI2_2_999
+            and glued <= params.reg_lock_px):
+        return 0
+    n = state.n_lock + 1
+    steps.append(f"REG_LOCK({n}:{glued:.1f}/{float(np.hypot(*rel)):.1f})")
+    return n
+
+
+def _deleted(state: TrackState, params: TrackerParams, memory, memory_range_m) -> TrackState:
+    """The state after a track deletion: only the update count and the remembered template
+    (``det_memory``) survive; with ``det_widen_deleted`` the deletion counts as a failed
+    search, so that the next detection already searches the taller stripe."""
+    return TrackState(n_upd=state.n_upd, memory=memory, memory_range_m=memory_range_m,
+                      n_det_fail=params.det_widen_after if params.det_widen_deleted else 0)
+
+
+def _background_point(state: TrackState, frame: _Frame, params: TrackerParams, exp_wh):
+    """Where the background under the last measurement went (``reg_lock_px``), registered
+    without the target (a hole of three target sizes at the patch's centre), px, or None."""
+    try:
+        bg = predict_tracking(state.los_c, state.C_nb, frame.C_nb, frame.C_bc, frame.camera)
+    except ValueError:
+        return None
+    if not bg.in_front:
+        return None
+    hole = (max(int(math.ceil(3 * exp_wh[0])), 9), max(int(math.ceil(3 * exp_wh[1])), 9))
+    reg = register_background(
+        state.ref_image, frame.image, state.ref_uv, (float(bg.u_pr), float(bg.v_pr)),
+        patch_wh=(params.reg_patch_w, params.reg_patch_h), radius_px=params.reg_radius_px,
+        prior_sigma_px=params.reg_prior_px, min_score=params.reg_min_score,
+        valid_mask=frame.valid_mask, hole_wh=hole)
+    if not reg.ok:
+        return None
+    return float(bg.u_pr) + reg.shift[0], float(bg.v_pr) + reg.shift[1], reg.cov
 
 
 def _carried_rate(last: tuple, prev: tuple) -> tuple[float, float]:
@@ -1576,7 +1657,7 @@ def _fail(state: TrackState, frame: _Frame, name: str, params: TrackerParams, re
         mem, mem_r = state.memory, state.memory_range_m
         if state.template_src is not None and np.isfinite(state.template_src_range_m):
             mem, mem_r = state.template_src, state.template_src_range_m
-        new = TrackState(n_upd=state.n_upd, memory=mem, memory_range_m=mem_r)
+        new = _deleted(state, params, mem, mem_r)
         detail = f"{detail};TRACK_DELETED({n_fail})"
     else:
         new = replace(state, n_fail=n_fail)

@@ -269,6 +269,47 @@ def test_rate_extension_is_exact_for_constant_relative_velocity_in_a_crossing():
     assert err_ext < 1e-8
 
 
+@pytest.mark.parametrize("dpsi_deg", [6.0, 30.0, -45.0])
+def test_rate_extension_aligned_to_the_measured_los_survives_a_heading_error(dpsi_deg):
+    """The autopilot's heading is ψ off (its *change* is right, which eq. (4) needs): the
+    measured LOS taken to NED with it is turned by ψ, the hinted relative velocity is not.
+    Unaligned, the radial part of the velocity leaks across the image; with ``rho_n_prev``
+    the velocity is turned with the LOS, and the prediction is that of the true attitude
+    to a fraction of a pixel (exact for a purely radial velocity)."""
+    dt = 1.0
+    rho0 = ned(90.0, 0.3, 0.05)
+    for rate, tol in ((0.03 * rho0, 1e-6), (0.03 * rho0 + np.array([-0.4, 1.2, 0.2]), 1.0)):
+        # (radial, exact; with a crossing part: the smallest rotation onto the measured LOS
+        # is the heading error up to a turn about that LOS, which turns the crossing part)
+        C0, C1 = C_nb_of(0.02, 0.05, 0.25), C_nb_of(-0.03, 0.04, 0.31)
+        err = Rz(np.deg2rad(dpsi_deg))  # the autopilot's attitude: err @ C
+        A0, A1 = err @ C0, err @ C1
+        los_prev = C_BC_FWD.T @ C0.T @ rho0  # measured in the camera: the truth
+        truth = predict_detection(rho0 + rate * dt, C1, C_BC_FWD, CAM_D)
+        kw = dict(rho_n_rate=rate, dt=dt, range_m=np.linalg.norm(rho0))
+        plain = predict_tracking(los_prev, A0, A1, C_BC_FWD, CAM_D, **kw)
+        aligned = predict_tracking(los_prev, A0, A1, C_BC_FWD, CAM_D, rho_n_prev=rho0, **kw)
+        assert np.linalg.norm(aligned.uv - truth.uv) < tol
+        # unaligned: off by about f · sin ψ · |v_r| dt / r (|v_r| dt / r = 0.03)
+        e_plain = np.linalg.norm(plain.uv - truth.uv)
+        assert e_plain > 0.7 * 1000.0 * 0.03 * abs(np.sin(np.deg2rad(dpsi_deg)))
+        assert np.linalg.norm(aligned.uv - truth.uv) < 0.1 * e_plain
+    # without a heading error the alignment is the identity: the same bits
+    C0, C1 = C_nb_of(0.0, 0.05, 0.2), C_nb_of(0.0, 0.05, 0.22)
+    los_prev = C_BC_FWD.T @ C0.T @ rho0
+    kw = dict(rho_n_rate=np.array([1.0, -2.0, 0.3]), dt=dt, range_m=np.linalg.norm(rho0))
+    a = predict_tracking(los_prev, C0, C1, C_BC_FWD, CAM_D, rho_n_prev=rho0, **kw)
+    b = predict_tracking(los_prev, C0, C1, C_BC_FWD, CAM_D, **kw)
+    assert np.linalg.norm(a.uv - b.uv) < 1e-9
+
+
+def test_rate_extension_rejects_a_non_finite_rho_n_prev():
+    los_prev = C_BC_FWD.T @ np.array([0.0, 0.0, 1.0])
+    with pytest.raises(ValueError, match="rho_n_prev"):
+        predict_tracking(los_prev, np.eye(3), np.eye(3), C_BC_FWD, CAM, rho_n_rate=np.zeros(3),
+                         dt=1.0, range_m=50.0, rho_n_prev=np.array([1.0, np.nan, 0.0]))
+
+
 def test_rate_extension_improves_the_prediction_for_a_turning_target():
     # Target crossing at 8 m/s on an 80 m radius turn; the extension knows only the velocity
     # at k−1, so the centripetal acceleration (0.8 m/s²) is left as the prediction error.

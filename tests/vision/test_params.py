@@ -68,6 +68,11 @@ def test_replace_from_strings_empty_is_identity():
         ("mf_near_snr=-1", ["mf_near_snr"]),
         ("mf_near_chain=-1", ["mf_near_chain"]),
         ("tr_register=sometimes", ["tr_register", "sometimes"]),
+        ("reg_lock_px=-1", ["reg_lock_px", ">= 0"]),
+        ("reg_lock_sigma_px=-0.5", ["reg_lock_sigma_px", ">= 0"]),
+        ("reg_lock_n=0", ["reg_lock_n", "> 0"]),
+        ("det_full_after=-2", ["det_full_after", ">= 0"]),
+        ("tr_rel_align=perhaps", ["tr_rel_align", "perhaps"]),
     ],
 )
 def test_replace_from_strings_errors_name_the_key(item, words):

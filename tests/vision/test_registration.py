@@ -96,3 +96,38 @@ def test_bad_arguments_raise_naming_them():
         register_background(np.zeros((10, 10), np.float32), img, (5, 5), (5, 5))
     with pytest.raises(ValueError, match="radius_px"):
         register_background(img, img, (160, 120), (160, 120), radius_px=1)
+
+
+def _target(img: np.ndarray, u: float, v: float, level: float = 40.0) -> np.ndarray:
+    """A dark 5×4 px blob centred at (u, v) (whole pixels), as the deputy on the frames."""
+    out = img.copy()
+    iu, iv = int(round(u)), int(round(v))
+    out[iv - 2:iv + 2, iu - 2:iu + 3] = level
+    return out
+
+
+def test_a_hole_registers_the_background_without_the_target():
+    """The target moved 9 px relative to a textured background that moved (4, −3): with the
+    hole the background's shift is measured, whatever the target did."""
+    rng = np.random.default_rng(4)
+    scene = _scene(rng)
+    ref = _target(_view(scene, 0.0, 0.0, noise=1.0, rng=rng), 160.0, 120.0)
+    cur = _target(_view(scene, 4.0, -3.0, noise=1.0, rng=rng), 160.0 + 13.0, 120.0 - 3.0)
+    c = (160.0, 120.0)
+    r = register_background(ref, cur, c, c, hole_wh=(15, 12))
+    assert r.ok
+    assert r.shift[0] == pytest.approx(4.0, abs=0.2)
+    assert r.shift[1] == pytest.approx(-3.0, abs=0.2)
+
+
+def test_on_a_flat_sky_the_target_is_registered_unless_a_hole_takes_it_out():
+    """The target is the only structure of a flat-sky patch: without the hole the registration
+    follows it; with the hole nothing is left to register (``flat_patch``)."""
+    rng = np.random.default_rng(5)
+    sky = np.full((H, W), 200.0, np.float32)
+    ref = _target(sky + rng.normal(0.0, 0.5, sky.shape).astype(np.float32), 160.0, 120.0)
+    cur = _target(sky + rng.normal(0.0, 0.5, sky.shape).astype(np.float32), 168.0, 115.0)
+    c = (160.0, 120.0)
+    r = register_background(ref, cur, c, c)
+    assert r.ok and r.shift == pytest.approx((8.0, -5.0), abs=0.5)
+    assert register_background(ref, cur, c, c, hole_wh=(15, 12)).reason == "flat_patch"

@@ -30,8 +30,12 @@ def seq():
     return s
 
 
+# The thresholds below were set with the relative velocity as hinted (before tr_rel_align):
+# the heading error then also leaks the radial motion across the image, on top of the 24-px
+# drift. Aligned, the plain prediction lands just inside the 50-px window on some frames; the
+# carry is what is tested here, so the alignment is off.
 def _methods(seq, carry):
-    params = TrackerParams(tr_innov_carry=carry)
+    params = TrackerParams(tr_innov_carry=carry, tr_rel_align=False)
     s, out = TrackState(), []
     for k in range(len(seq["t"])):
         s, r = track_target(s, seq["t"][k], seq["frames"][k], CAM, C_BC, seq["C_nb"][k], "d1",
@@ -60,7 +64,7 @@ def test_no_carry_after_a_detection_or_a_blob_fix(seq):
 
     from vision.tracker import _innov_rate
 
-    params = TrackerParams(tr_innov_carry=0.5)
+    params = TrackerParams(tr_innov_carry=0.5, tr_rel_align=False)
     s, r = track_target(TrackState(), seq["t"][0], seq["frames"][0], CAM, C_BC, seq["C_nb"][0], "d1",
                         TargetInput(SELECT, seq["rho_n"][0][0]), params)
     assert r.method == "DET" and s.innov_rate == (0.0, 0.0)
