@@ -305,13 +305,29 @@ def predict_detection(rho_n, C_nb, C_bc, camera: PinholeCamera) -> DetectionHint
 
 
 def _aligned_rate(rate: np.ndarray, rho_prev: np.ndarray, los_n: np.ndarray) -> np.ndarray:
-    """``rate`` turned by the smallest rotation taking ``rho_prev``'s direction onto ``los_n``
-    (Rodrigues, ``R = I + [c]× + [c]×² / (1 + d)``, ``c = a × b``, ``d = a · b``); unchanged for
-    a zero ``rho_prev`` or opposite directions (no unique smallest rotation)."""
+    """The relative velocity turned into the frame of the measured LOS (``tr_rel_align``).
+
+    Parameters
+    ----------
+    rate : ndarray, shape (3,)
+        Hinted relative velocity, NED, m/s.
+    rho_prev : ndarray, shape (3,)
+        Hinted relative position at the previous frame, NED, m (its direction is used).
+    los_n : ndarray, shape (3,)
+        The measured LOS taken to NED with the autopilot's attitude (unit or not).
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        ``rate`` turned by the smallest rotation taking ``rho_prev``'s direction onto
+        ``los_n`` (Rodrigues, ``R = I + [c]× + [c]×² / (1 + d)``, ``c = a × b``, ``d = a · b``),
+        m/s; ``rate`` itself for a zero ``rho_prev`` or opposite directions (no unique
+        smallest rotation).
+    """
     a = rho_prev.tolist()
     na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
     b = np.asarray(los_n, dtype=float).reshape(-1)
-    if b.shape != (3,) or rate.shape != (3,) or na == 0.0:
+    if na == 0.0:
         return rate
     ax, ay, az = a[0] / na, a[1] / na, a[2] / na
     bx, by, bz = b.tolist()
@@ -373,7 +389,8 @@ def predict_tracking(
     range_m : float or array_like, shape (...), optional
         Tracker–target range at frame k−1, m (> 0).
     rho_n_prev : array_like, shape (3,), optional
-        The hinted relative position at frame k−1, NED, m (beyond the paper). With the
+        The hinted relative position at frame k−1, NED, m (beyond the paper; one prediction
+        only: ``los_c_prev``, ``rho_n_rate`` of shape (3,)). With the
         extension, ``rho_n_rate`` is first turned by the rotation that takes this direction
         onto the measured one, ``los_n_prev``: the velocity and the measured LOS then share
         one frame. Without it, an autopilot heading error ψ turns the measured LOS but not
@@ -421,7 +438,12 @@ def predict_tracking(
     if all(extension):
         rate = _finite_array("rho_n_rate", rho_n_rate, (3,))
         if rho_n_prev is not None:
-            rate = _aligned_rate(rate, _finite_array("rho_n_prev", rho_n_prev, (3,)), los_n)
+            rho_prev = _finite_array("rho_n_prev", rho_n_prev, (3,))
+            if not (single and rho_prev.shape == (3,) and rate.shape == (3,)):
+                raise ValueError(
+                    f"rho_n_prev: the alignment is for one prediction (a (3,) LOS, rate and "
+                    f"rho_n_prev), got rho_n_prev {rho_prev.shape}, rate {rate.shape}")
+            rate = _aligned_rate(rate, rho_prev, los_n)
         dt_s = _finite_scalar("dt", dt)
         if dt_s < 0.0:
             raise ValueError(f"dt: {dt_s} s must be >= 0")

@@ -336,7 +336,8 @@ class TrackerParams:
     det_widen : float
         After ``det_widen_after`` consecutive detections that searched the stripe and found
         nothing above τ_det, the detector searches a stripe ``det_widen`` times taller (same
-        template, same threshold; ``1`` = the paper's stripe only, beyond the paper). The
+        template, same threshold; ``1`` = the paper's stripe only, with ``det_full_after``
+        0; beyond the paper). The
         autopilot's tilt error after a turn puts the target 50–270 px off the hinted row, out
         of the paper's 100 px stripe for tens of frames; with ``det_widen_deleted`` off, the
         first search after a deletion still uses the paper's stripe.
@@ -498,7 +499,9 @@ class TrackerParams:
         95 % χ²(2) region, the second outside its 99.9 % one and the measurement within
         ``reg_lock_px`` of the point (``REG_LOCK(n:glued/rel)`` in ``detail``); at the
         ``reg_lock_n``-th such measurement in a row the track is deleted (reason
-        ``background_lock``, ``TRACK_DELETED(lock)``). 0: off.
+        ``background_lock``, ``TRACK_DELETED(lock)``); the count runs over the track's
+        measurements. The deleted track keeps no template for ``det_memory`` beyond the one
+        it already had: its last one is the clutter's. 0: off.
     reg_lock_min_px, reg_lock_sigma_px : float
         The smallest hinted relative motion tested, px, and its 1σ per axis (the relative
         velocity's error and the clutter's own parallax), px.
@@ -516,7 +519,9 @@ class TrackerParams:
         search after it already uses the taller stripe (``det_widen``).
     det_full_after : int
         After this many consecutive failed searches, the detector searches every row of the
-        image (the hinted template, τ_det). 0: off.
+        image (the hinted template, τ_det), wherever the hinted row lies — also off the
+        image, where the paper's stripe would be empty (``empty_stripe``): after a turn the
+        autopilot's tilt error put the target up to 500 px off it, in view. 0: off.
     tm_gate_nofail : bool
         A frame whose TM-inside match was refused by ``tm_gate_px`` and which found nothing
         else does not count towards ``N_d`` (beyond the paper). Off: on the tuning flights it

@@ -61,6 +61,7 @@ from .matching import subpixel_peak
 __all__ = ["Registration", "register_background"]
 
 _NAN = float("nan")
+_MIN_RING_PX = 8  # least width of the patch left around a hole (hole_wh), px
 
 
 def _nan22() -> np.ndarray:
@@ -86,7 +87,8 @@ class Registration:
     score : float
         Peak NCC of the patch (NaN if none was computed).
     reason : str or None
-        ``'no_reference'``, ``'outside_image'`` (the patch or the search misses the image),
+        ``'no_reference'``, ``'hole_too_large'``, ``'outside_image'`` (the patch or the
+        search misses the image),
         ``'flat_patch'`` (grey-level standard deviation below ``min_std``), ``'masked'``
         (the patch or the search touches masked pixels), ``'weak_peak'`` (below
         ``min_score``), ``'at_search_edge'`` (the peak lies on the edge of the searched
@@ -153,7 +155,8 @@ def register_background(
     hole_wh : (w, h)
         A rectangle of that size at the patch's centre is left out of the match, px (0: none).
         With the target there, the background alone is registered: on a flat sky the target
-        is the patch's only structure and would otherwise be registered itself.
+        is the patch's only structure and would otherwise be registered itself. A hole that
+        leaves less than 8 px of patch on a side is refused (``'hole_too_large'``).
 
     Returns
     -------
@@ -191,9 +194,11 @@ def register_background(
                                        and valid_mask[cv0:cv1, cu0:cu1].all()):
         return _fail("masked")
     patch_f = ref_image[v0:v0 + ph, u0:u0 + pw].astype(np.float32, copy=False)
-    hw, hh = min(int(hole_wh[0]), pw - 2), min(int(hole_wh[1]), ph - 2)
+    hw, hh = int(hole_wh[0]), int(hole_wh[1])
     mask = None
     if hw > 0 and hh > 0:
+        if hw > pw - 2 * _MIN_RING_PX or hh > ph - 2 * _MIN_RING_PX:
+            return _fail("hole_too_large")  # a ring too thin to register anything
         mask = np.ones((ph, pw), np.float32)
         mask[(ph - hh) // 2:(ph - hh) // 2 + hh, (pw - hw) // 2:(pw - hw) // 2 + hw] = 0.0
         if float(patch_f[mask > 0].std()) < min_std:
@@ -222,7 +227,7 @@ def register_background(
     # Scores that far below the peak are as plausible as the peak: exp(−(γ − R)/T) with
     # that T. Times the prior, normalised over the grid: a ridge (a straight horizon) leaves
     # the prior along it, a flat sky everywhere.
-    n_eff = pw * ph / float(cell_px) ** 2
+    n_eff = (pw * ph if mask is None else float(mask.sum())) / float(cell_px) ** 2
     temp = max(1.0 - score, 1e-4) * math.sqrt(2.0 / n_eff)
     L = -(score - R.astype(np.float64)) / temp
     OU, OV = np.meshgrid(ou, ov)

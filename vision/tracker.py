@@ -19,7 +19,8 @@ and a ``reason``; nothing in a frame's data raises. Reasons:
 ``nan_hint``               attitude or relative position not finite / not a rotation
 ``no_hint``                no relative position nor range while detecting
 ``behind_camera``          the hinted target is behind the image plane (status not_in_fov)
-``empty_stripe``           the detection stripe misses the image (status not_in_fov)
+``empty_stripe``           the detection stripe misses the image (status not_in_fov; not after
+                           ``det_full_after`` failed searches, which search every row)
 ``no_template_for_range``  the database has no template for the hinted range, or it is unusable
 ``template_too_large``     the template does not fit the image
 ``window_outside_image``   the tracking window misses the image (TM-inside and MF skipped)
@@ -41,6 +42,10 @@ and a ``reason``; nothing in a frame's data raises. Reasons:
 ``tm_ambiguous``           a second NCC peak, beyond one target size from the best, also passes
                            the threshold (``tm_unique``: the template fits a ridge or a
                            look-alike as well as the target)
+``background_lock``        the track followed background clutter: its second measurement in
+                           a row where the background under the last one went, not where the
+                           hinted relative motion took the target (``reg_lock_px``,
+                           :func:`_lock_test`); the track is deleted
 ``assoc_other_target``     several targets: the measurement fits another target's hint
                            better than its own (:meth:`Tracker._hint_conflict`)
 ``det_ambiguous``          several targets detected together: this one's stripe peaks fit none
@@ -88,6 +93,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -283,7 +289,9 @@ class TrackState:
     ``anchor_range_m``: drift-free, tried with ``tr_anchor`` when the track's own template
     fails. ``n_det_fail`` counts consecutive detections that searched a stripe and found
     nothing above τ_det (``det_widen``). ``n_mf`` counts the morphological fixes since the
-    last template match or detection (``mf_chain_gamma``).
+    last template match or detection (``mf_chain_gamma``). ``ref_image`` and ``ref_uv`` are the
+    frame and pixel of the last measurement (``tr_register``'s reference), ``n_lock`` the
+    clutter measurements in a row (``reg_lock_px``).
     """
 
     mode: str = "detect"
@@ -636,10 +644,11 @@ def _detect_prepare(state: TrackState, frame: _Frame, name: str, target: TargetI
     W_v = params.W_v_det
     if params.det_widen > 1 and state.n_det_fail >= params.det_widen_after:
         W_v = int(round(params.det_widen * params.W_v_det))
-    if params.det_full_after > 0 and state.n_det_fail >= params.det_full_after:
-        W_v = 0  # every row (det_full_after)
+    # (det_full_after: every row, wherever the hinted row is — after a turn it can lie
+    # hundreds of px off, even off the image, with the target in view)
+    every_row = params.det_full_after > 0 and state.n_det_fail >= params.det_full_after
     try:
-        rows = stripe_rows(v_pr, W_v, H) if W_v > 0 else stripe_rows((H - 1) / 2.0, H, H)
+        rows = stripe_rows((H - 1) / 2.0, H, H) if every_row else stripe_rows(v_pr, W_v, H)
     except ValueError:
         rows = None
     if rows is None or rows.empty:
@@ -1315,7 +1324,7 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
     if can_register and params.reg_always:
         registered = _register(state, frame, params, steps)
         if registered is not None:
-            u_eq4, v_eq4 = u_eq4 + registered[0], v_eq4 + registered[1]
+            u_eq4, v_eq4 = u_eq4 + registered.du, v_eq4 + registered.dv
             u_pr, v_pr, in_image = _carried(state, hint, u_eq4, v_eq4, in_image, dt_prev,
                                             params.reg_innov_carry, cam, reg=True)
     bounds = _window(hint, u_pr, v_pr, params, W, H)
@@ -1333,7 +1342,7 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
         #      target (vision.registration) moves the window, and TM-inside tries again
         registered = _register(state, frame, params, steps)
         if registered is not None:
-            u_reg, v_reg = u_eq4 + registered[0], v_eq4 + registered[1]
+            u_reg, v_reg = u_eq4 + registered.du, v_eq4 + registered.dv
             u_eq4, v_eq4 = u_reg, v_reg  # the innovations are now the registered ones'
             u_new, v_new, in_image = _carried(state, hint, u_reg, v_reg, in_image, dt_prev,
                                               params.reg_innov_carry, cam, reg=True)
@@ -1494,7 +1503,8 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
 
     n_lock = 0
     if result is not None and registered is not None and params.reg_lock_px > 0:
-        n_lock = _lock_test(state, frame, params, hint, registered, result, exp_wh, steps)
+        n_lock = _lock_test(state, frame, params, hint, registered, result[1], result[2], exp_wh,
+                            steps)
         if n_lock >= params.reg_lock_n:
             return _deleted(state, params, state.memory, state.memory_range_m), _none(
                 frame, name, "lost", "background_lock",
@@ -1547,37 +1557,72 @@ def _innov_update(state: TrackState, method: str, uv, u_eq4: float, v_eq4: float
     return {"innov_rate": _innov_rate(uv, u_eq4, v_eq4, dt), "innov_rate_prev": state.innov_rate}
 
 
-def _register(state: TrackState, frame: _Frame, params: TrackerParams, steps: list):
-    """``tr_register``: the correction of the tracking prediction measured on the background
-    (:func:`vision.registration.register_background`), px, or None (``REG:…`` in ``steps``).
+class _Registered(NamedTuple):
+    """A background registration of the tracking prediction (:func:`_register`), px."""
+
+    du: float  # the correction added to eq. (4)
+    dv: float
+    u_bg: float  # where the attitude change alone moves the last measurement's pixel
+    v_bg: float
+    cov: np.ndarray  # (2, 2) posterior covariance of (du, dv), px²
+    score: float  # the patch's peak NCC
+
+
+def _registration(state: TrackState, frame: _Frame, params: TrackerParams,
+                  hole_wh=(0, 0)) -> tuple[_Registered | None, str]:
+    """Register the background under the last measurement in this frame.
 
     The background's predicted position is eq. (4) without the relative motion: where the
     attitude change alone moves the pixel of the last measurement (the reference frame's
     ``ref_uv``); what the image says about the error of that change applies to the target.
+
+    Parameters
+    ----------
+    state : TrackState
+        The track (``ref_image``, ``ref_uv``, ``los_c``, ``C_nb`` of the last measurement).
+    frame : _Frame
+    params : TrackerParams
+    hole_wh : (int, int)
+        A rectangle at the patch's centre left out, px (``register_background``).
+
+    Returns
+    -------
+    (_Registered or None, str)
+        The registration, or None and the reason (``''`` when no prediction was possible).
     """
     try:
         bg = predict_tracking(state.los_c, state.C_nb, frame.C_nb, frame.C_bc, frame.camera)
     except ValueError:
-        return None
+        return None, ""
     if not bg.in_front:
-        return None
+        return None, ""
     reg = register_background(
         state.ref_image, frame.image, state.ref_uv, (float(bg.u_pr), float(bg.v_pr)),
         patch_wh=(params.reg_patch_w, params.reg_patch_h), radius_px=params.reg_radius_px,
         prior_sigma_px=params.reg_prior_px, min_score=params.reg_min_score,
-        valid_mask=frame.valid_mask)
+        valid_mask=frame.valid_mask, hole_wh=hole_wh)
     if not reg.ok:
-        steps.append(f"REG:{reg.reason}")
+        return None, str(reg.reason)
+    return _Registered(float(reg.shift[0]), float(reg.shift[1]), float(bg.u_pr),
+                       float(bg.v_pr), reg.cov, float(reg.score)), ""
+
+
+def _register(state: TrackState, frame: _Frame, params: TrackerParams, steps: list):
+    """``tr_register``: the correction of the tracking prediction measured on the background
+    (:func:`vision.registration.register_background`), a :class:`_Registered` (px), or None
+    (``REG:…`` in ``steps``)."""
+    reg, reason = _registration(state, frame, params)
+    if reg is None:
+        if reason:
+            steps.append(f"REG:{reason}")
         return None
-    steps.append(f"REG:ok({reg.score:.3f},{reg.shift[0]:+.1f},{reg.shift[1]:+.1f})")
-    # (the shift, then where the background under the last measurement went: reg_lock_px)
-    return (float(reg.shift[0]), float(reg.shift[1]), float(bg.u_pr) + float(reg.shift[0]),
-            float(bg.v_pr) + float(reg.shift[1]))
+    steps.append(f"REG:ok({reg.score:.3f},{reg.du:+.1f},{reg.dv:+.1f})")
+    return reg
 
 
-def _lock_test(state: TrackState, frame: _Frame, params: TrackerParams, hint, registered,
-               result, exp_wh, steps: list) -> int:
-    """``reg_lock_px``: the track's count of clutter measurements in a row after this one.
+def _lock_test(state: TrackState, frame: _Frame, params: TrackerParams, hint,
+               registered: _Registered, uv, cov_uv, exp_wh, steps: list) -> int:
+    """``reg_lock_px``: is this measurement on the background rather than on the target?
 
     The measurement sits where the background under the last one went although the hinted
     relative motion moved the target off it: the track follows clutter of the background (the
@@ -1585,58 +1630,64 @@ def _lock_test(state: TrackState, frame: _Frame, params: TrackerParams, hint, re
     Two hypotheses for the measurement, weighed with the registration's, the measurement's and
     ``reg_lock_sigma_px`` of covariance: on the background point (clutter), or on that point
     plus the hinted relative motion (the target). ``REG_LOCK(n:glued/rel)`` in ``steps``.
+
+    Parameters
+    ----------
+    state : TrackState
+    frame : _Frame
+    params : TrackerParams
+    hint : TrackingHint
+        Eq. (4) with the relative velocity (``tr_relative_motion``), not carried.
+    registered : _Registered
+        This frame's registration of the prediction.
+    uv : array_like, shape (2,)
+        The measurement, px.
+    cov_uv : array_like, shape (2, 2)
+        Its covariance, px².
+    exp_wh : (float, float)
+        Expected target size, px (the hole is three of it, at least 9 px).
+    steps : list of str
+        The frame's detail, appended to.
+
+    Returns
+    -------
+    int
+        The track's count of clutter measurements in a row, this one included (0: not
+        clutter, or not testable: hinted motion below ``reg_lock_min_px``, registration
+        without the target refused). The count runs over the track's measurements; frames
+        without one between two clutter measurements do not reset it.
     """
-    # registered: (shift u, shift v, background point u, v); the hinted relative motion is
-    # eq. (4) with the velocity minus eq. (4) without it
-    rel = np.array([float(hint.u_pr) + registered[0] - registered[2],
-                    float(hint.v_pr) + registered[1] - registered[3]])
-    if not float(np.hypot(*rel)) >= params.reg_lock_min_px:
+    # the hinted relative motion: eq. (4) with the velocity minus eq. (4) without it
+    rel_uv_px = np.array([float(hint.u_pr) - registered.u_bg, float(hint.v_pr) - registered.v_bg])
+    rel_px = float(np.hypot(*rel_uv_px))
+    if not rel_px >= params.reg_lock_min_px:
         return 0
     # the background without the target (on a flat sky the target is the patch's only
     # structure, and the ordinary registration followed it)
-    bg = _background_point(state, frame, params, exp_wh)
+    hole = (max(int(math.ceil(3 * exp_wh[0])), 9), max(int(math.ceil(3 * exp_wh[1])), 9))
+    bg, _ = _registration(state, frame, params, hole)
     if bg is None:
         return 0
-    uv, cov_uv = result[1], result[2]
-    S = bg[2] + np.asarray(cov_uv, float) + params.reg_lock_sigma_px ** 2 * np.eye(2)
+    S = bg.cov + np.asarray(cov_uv, float) + params.reg_lock_sigma_px ** 2 * np.eye(2)
     Si = np.linalg.inv(S)
-    e_lock = np.array([float(uv[0]) - bg[0], float(uv[1]) - bg[1]])
-    e_tgt = e_lock - rel
-    glued = float(np.hypot(*e_lock))
+    e_lock = np.array([float(uv[0]) - (bg.u_bg + bg.du), float(uv[1]) - (bg.v_bg + bg.dv)])
+    e_tgt = e_lock - rel_uv_px
+    glued_px = float(np.hypot(*e_lock))
     if not (float(e_lock @ Si @ e_lock) <= _CHI2_2_95 and float(e_tgt @ Si @ e_tgt) >= _CHI2_2_999
-            and glued <= params.reg_lock_px):
+            and glued_px <= params.reg_lock_px):
         return 0
     n = state.n_lock + 1
-    steps.append(f"REG_LOCK({n}:{glued:.1f}/{float(np.hypot(*rel)):.1f})")
+    steps.append(f"REG_LOCK({n}:{glued_px:.1f}/{rel_px:.1f})")
     return n
 
 
 def _deleted(state: TrackState, params: TrackerParams, memory, memory_range_m) -> TrackState:
     """The state after a track deletion: only the update count and the remembered template
-    (``det_memory``) survive; with ``det_widen_deleted`` the deletion counts as a failed
-    search, so that the next detection already searches the taller stripe."""
+    (``det_memory``) survive; with ``det_widen_deleted`` the deletion leaves
+    ``det_widen_after`` failed searches behind, so that the next detection already searches
+    the taller stripe."""
     return TrackState(n_upd=state.n_upd, memory=memory, memory_range_m=memory_range_m,
                       n_det_fail=params.det_widen_after if params.det_widen_deleted else 0)
-
-
-def _background_point(state: TrackState, frame: _Frame, params: TrackerParams, exp_wh):
-    """Where the background under the last measurement went (``reg_lock_px``), registered
-    without the target (a hole of three target sizes at the patch's centre), px, or None."""
-    try:
-        bg = predict_tracking(state.los_c, state.C_nb, frame.C_nb, frame.C_bc, frame.camera)
-    except ValueError:
-        return None
-    if not bg.in_front:
-        return None
-    hole = (max(int(math.ceil(3 * exp_wh[0])), 9), max(int(math.ceil(3 * exp_wh[1])), 9))
-    reg = register_background(
-        state.ref_image, frame.image, state.ref_uv, (float(bg.u_pr), float(bg.v_pr)),
-        patch_wh=(params.reg_patch_w, params.reg_patch_h), radius_px=params.reg_radius_px,
-        prior_sigma_px=params.reg_prior_px, min_score=params.reg_min_score,
-        valid_mask=frame.valid_mask, hole_wh=hole)
-    if not reg.ok:
-        return None
-    return float(bg.u_pr) + reg.shift[0], float(bg.v_pr) + reg.shift[1], reg.cov
 
 
 def _carried_rate(last: tuple, prev: tuple) -> tuple[float, float]:

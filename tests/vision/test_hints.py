@@ -294,13 +294,30 @@ def test_rate_extension_aligned_to_the_measured_los_survives_a_heading_error(dps
         e_plain = np.linalg.norm(plain.uv - truth.uv)
         assert e_plain > 0.7 * 1000.0 * 0.03 * abs(np.sin(np.deg2rad(dpsi_deg)))
         assert np.linalg.norm(aligned.uv - truth.uv) < 0.1 * e_plain
-    # without a heading error the alignment is the identity: the same bits
+    # without a heading error the alignment is the identity (to rounding)
     C0, C1 = C_nb_of(0.0, 0.05, 0.2), C_nb_of(0.0, 0.05, 0.22)
     los_prev = C_BC_FWD.T @ C0.T @ rho0
     kw = dict(rho_n_rate=np.array([1.0, -2.0, 0.3]), dt=dt, range_m=np.linalg.norm(rho0))
     a = predict_tracking(los_prev, C0, C1, C_BC_FWD, CAM_D, rho_n_prev=rho0, **kw)
     b = predict_tracking(los_prev, C0, C1, C_BC_FWD, CAM_D, **kw)
     assert np.linalg.norm(a.uv - b.uv) < 1e-9
+
+
+def test_the_alignment_leaves_the_rate_without_a_unique_rotation():
+    """A zero hinted position, or a measured LOS opposite to it: no smallest rotation, the
+    velocity is used as hinted; the alignment is for one prediction only."""
+    from vision.hints import _aligned_rate
+
+    rate = np.array([1.0, -2.0, 0.5])
+    assert np.array_equal(_aligned_rate(rate, np.zeros(3), np.array([1.0, 0.0, 0.0])), rate)
+    assert np.array_equal(_aligned_rate(rate, np.array([3.0, 0.0, 0.0]),
+                                        np.array([-1.0, 0.0, 0.0])), rate)
+    turned = _aligned_rate(rate, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    assert turned == pytest.approx(Rz(np.pi / 2) @ rate)
+    los = np.tile(C_BC_FWD.T @ np.array([1.0, 0.0, 0.0]), (2, 1))
+    with pytest.raises(ValueError, match="rho_n_prev"):
+        predict_tracking(los, np.eye(3), np.eye(3), C_BC_FWD, CAM, rho_n_rate=np.zeros(3),
+                         dt=1.0, range_m=50.0, rho_n_prev=np.array([50.0, 0.0, 0.0]))
 
 
 def test_rate_extension_rejects_a_non_finite_rho_n_prev():

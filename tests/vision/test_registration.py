@@ -107,17 +107,25 @@ def _target(img: np.ndarray, u: float, v: float, level: float = 40.0) -> np.ndar
 
 
 def test_a_hole_registers_the_background_without_the_target():
-    """The target moved 9 px relative to a textured background that moved (4, −3): with the
-    hole the background's shift is measured, whatever the target did."""
+    """A faint texture (σ 4.5 grey levels) moved (4, −3); the dark target moved (13, −3), 9 px
+    farther. Without the hole the target, the patch's strongest structure, is registered
+    itself; with it the background's shift is measured (to 0.7 px: in the current frame the
+    target has moved into the ring around the hole)."""
     rng = np.random.default_rng(4)
-    scene = _scene(rng)
-    ref = _target(_view(scene, 0.0, 0.0, noise=1.0, rng=rng), 160.0, 120.0)
-    cur = _target(_view(scene, 4.0, -3.0, noise=1.0, rng=rng), 160.0 + 13.0, 120.0 - 3.0)
+    scene = 125.0 + (_scene(rng) - 125.0) * 0.15
+    ref = _target(_view(scene, 0.0, 0.0, noise=0.2, rng=rng), 160.0, 120.0, level=20.0)
+    cur = _target(_view(scene, 4.0, -3.0, noise=0.2, rng=rng), 160.0 + 13.0, 120.0 - 3.0,
+                  level=20.0)
     c = (160.0, 120.0)
     r = register_background(ref, cur, c, c, hole_wh=(15, 12))
     assert r.ok
-    assert r.shift[0] == pytest.approx(4.0, abs=0.2)
-    assert r.shift[1] == pytest.approx(-3.0, abs=0.2)
+    assert r.shift[0] == pytest.approx(4.0, abs=0.7)
+    assert r.shift[1] == pytest.approx(-3.0, abs=0.3)
+    plain = register_background(ref, cur, c, c)
+    assert plain.ok and plain.shift == pytest.approx((13.0, -3.0), abs=0.2)  # the target's
+    # a hole that leaves less than 8 px of patch on a side is refused
+    assert register_background(ref, cur, c, c, hole_wh=(90, 20)).reason == "hole_too_large"
+    assert register_background(ref, cur, c, c, hole_wh=(20, 50)).reason == "hole_too_large"
 
 
 def test_on_a_flat_sky_the_target_is_registered_unless_a_hole_takes_it_out():

@@ -82,3 +82,32 @@ def test_stripe_outside_the_image_does_not_count_as_a_search(seq):
 def test_det_widen_validation(kv):
     with pytest.raises(ValueError, match=next(iter(kv))):
         TrackerParams(**kv)
+
+
+@pytest.mark.parametrize("deg", [12.0, 25.0])
+def test_after_two_failed_searches_every_row_is_searched(seq, deg):
+    """``det_full_after`` (2): the hinted row 210 px off the target (out of the 300-px stripe)
+    or 470 px (off the image: the stripe would be empty) — the third search finds it."""
+    C0, off0 = _tilted(seq, 0, deg)
+    assert abs(off0) > 200.0, off0
+    params = TrackerParams(W_v_det=100, det_widen=3.0)
+    assert params.det_full_after == 2
+    _, r = _detect(seq, 0, C0, TrackState(n_det_fail=1), params)
+    assert r.method == "NONE" and r.reason in ("below_threshold", "empty_stripe"), r.detail
+    s, r = _detect(seq, 0, C0, TrackState(n_det_fail=2), params)
+    assert r.method == "DET" and s.mode == "track", r.detail
+    assert np.hypot(*(np.array([r.u, r.v]) - seq["uv"][0, 0])) < 2.0
+    _, r = _detect(seq, 0, C0, TrackState(n_det_fail=2), params.replace(det_full_after=0))
+    assert r.method == "NONE"
+
+
+def test_a_deletion_leaves_the_failed_searches_that_widen_the_stripe():
+    """``det_widen_deleted``: the state after a deletion (by N_d failures or by the lock
+    test) already counts ``det_widen_after`` failed searches."""
+    from vision.tracker import _deleted
+
+    st = TrackState(n_upd=7, n_det_fail=0, mode="track")
+    on = _deleted(st, TrackerParams(det_widen_after=1), None, float("nan"))
+    assert on.mode == "detect" and on.n_det_fail == 1 and on.n_upd == 7
+    assert _deleted(st, TrackerParams(det_widen_deleted=False), None, float("nan")).n_det_fail == 0
+    assert _deleted(st, TrackerParams(det_widen_after=2), None, float("nan")).n_det_fail == 2
