@@ -507,6 +507,13 @@ class TrackerParams:
         velocity's error and the clutter's own parallax), px.
     reg_lock_n : int
         Consecutive clutter measurements that delete the track.
+    tm_out_reg_px : float
+        With a registered prediction (``tr_register``), a TM-outside match farther than this
+        from it is refused (``tm_gated``, ``TM_OUT:tm_gated(γ);TM_GATE:far_registered(<d>px)``;
+        beyond the paper). TM-outside searches ``W_out_scale`` × the window after TM-inside
+        and the MF failed; on terrain its matches were right 8 times of 38, and with the
+        registration the right ones lie within 50 px of the prediction but for 6 of 264 (the
+        wrong ones 5–91 px). 0: off.
     tr_rel_align : bool
         Turn the hinted relative velocity with the measured LOS before ``tr_relative_motion``
         adds it (:func:`vision.hints.predict_tracking` ``rho_n_prev``; beyond the paper):
@@ -606,6 +613,7 @@ class TrackerParams:
     tm_resolve_margin: float = 0.02
     mf_gate_px: float = 18.0
     mf_gate_snr: float = 20.0
+    tm_out_reg_px: float = 50.0
     tm_gate_px: float = 18.0
     tm_tie_g2: float = 0.8
     tm_rival_px: float = 3.0
@@ -666,7 +674,7 @@ class TrackerParams:
                         "tr_innov_carry", "tm_resolve_margin", "mf_near_px", "mf_near_snr", "mf_near_chain",
                         "mf_near_cov_px",
                         "reg_innov_carry", "reg_min_score", "det_full_after", "reg_lock_px",
-                        "reg_lock_min_px", "reg_lock_sigma_px")
+                        "reg_lock_min_px", "reg_lock_sigma_px", "tm_out_reg_px")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")

@@ -38,7 +38,9 @@ and a ``reason``; nothing in a frame's data raises. Reasons:
 ``tm_gated``               the TM-inside match is far from the prediction, not distinct and
                            unlike the template in grey levels (``tm_gate_px``, :func:`_tm_gate`;
                            MF and TM-outside follow), or near it but unlike the template while
-                           a near-tie rival is like it (``tm_tie_g2``, :func:`_tm_tie_gate`)
+                           a near-tie rival is like it (``tm_tie_g2``, :func:`_tm_tie_gate`);
+                           or the TM-outside match is farther than ``tm_out_reg_px`` from a
+                           registered prediction
 ``tm_ambiguous``           a second NCC peak, beyond one target size from the best, also passes
                            the threshold (``tm_unique``: the template fits a ridge or a
                            look-alike as well as the target)
@@ -1488,6 +1490,13 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
             elif params.tm_unique and m.score2 > params.tau_tr_out:
                 steps.append(f"TM_OUT:tm_ambiguous({m.score:.3f}/{m.score2:.3f})")
                 last_reason = "tm_ambiguous"
+            elif (registered is not None and params.tm_out_reg_px > 0
+                  and math.hypot(m.uv[0] - u_pr, m.uv[1] - v_pr) > params.tm_out_reg_px):
+                # (tm_out_reg_px: a registered prediction is good to a few px; a match that
+                # far from it was, on terrain, mostly clutter — docs/vision.md §8.0.16)
+                steps.append(f"TM_OUT:tm_gated({m.score:.3f});TM_GATE:far_registered("
+                             f"{math.hypot(m.uv[0] - u_pr, m.uv[1] - v_pr):.1f}px)")
+                last_reason = "tm_gated"
             else:
                 steps.append(f"TM_OUT:ok({m.score:.3f})")
                 result = ("TM_OUT", m.uv, m.cov_uv + state.template_cov, m.score, _NAN, False,
