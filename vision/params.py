@@ -523,7 +523,10 @@ class TrackerParams:
         target moved 2.3 px).
     det_widen_deleted : bool
         A track deletion leaves ``det_widen_after`` failed searches behind, so that the first
-        search after it already uses the taller stripe (``det_widen``).
+        search after it already uses the taller stripe (``det_widen``). One target only: a
+        :class:`~vision.tracker.Tracker` with several ignores it (their joint detection in the
+        taller stripe finds the other deputies' candidates too and is ambiguous more often;
+        ft1-2dep 8931: CD 74.3 → 69.4 % with it).
     det_full_after : int
         After this many consecutive failed searches, the detector searches every row of the
         image (the hinted template, τ_det), wherever the hinted row lies — also off the

@@ -1843,6 +1843,11 @@ class Tracker:
             valid_mask = vm
         self.valid_mask = valid_mask
         self._states: dict[str, TrackState] = {}
+        # Several targets: no det_widen_deleted. Their joint detection in the taller stripe
+        # finds the other deputies' candidates as well and is then ambiguous more often
+        # (ft1-2dep 8931: det_ambiguous 105 → 132 frames, CD 74.3 → 69.4 %).
+        self._params_multi = (self.params.replace(det_widen_deleted=False)
+                              if self.params.det_widen_deleted else self.params)
         # Last common image offset measured − eq. (1)-(2) prediction (several targets).
         self._offset: np.ndarray | None = None
         self._offset_t = _NAN
@@ -1887,7 +1892,7 @@ class Tracker:
         dict name → TrackResult
         """
         frame = _make_frame(t, image, camera, C_bc, C_nb, self.valid_mask)
-        p = self.params
+        p = self.params if len(targets) <= 1 else self._params_multi
         out: dict[str, TrackResult] = {}
         claimed: list[tuple[float, float, float]] = []
         anchors: list[np.ndarray] = []

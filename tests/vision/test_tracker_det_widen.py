@@ -111,3 +111,24 @@ def test_a_deletion_leaves_the_failed_searches_that_widen_the_stripe():
     assert on.mode == "detect" and on.n_det_fail == 1 and on.n_upd == 7
     assert _deleted(st, TrackerParams(det_widen_deleted=False), None, float("nan")).n_det_fail == 0
     assert _deleted(st, TrackerParams(det_widen_after=2), None, float("nan")).n_det_fail == 2
+
+
+@pytest.mark.parametrize("n_targets", [1, 2])
+def test_with_several_targets_a_deletion_leaves_no_failed_search(n_targets):
+    """``det_widen_deleted`` is for one target: with several, the joint detection in the taller
+    stripe also finds the other deputies' candidates and is ambiguous more often (ft1-2dep
+    8931: CD 74.3 → 69.4 % with it). A track lost on blank frames is deleted after ``N_d``
+    failures; the next detection then searches the taller stripe only with one target."""
+    from vision.tracker import Tracker
+
+    s = make_sequence(np.random.default_rng(12), n=5, n_targets=n_targets)
+    trk = Tracker(TrackerParams())
+    tg = {f"d{j + 1}": TargetInput(SELECT, s["rho_n"][0][j]) for j in range(n_targets)}
+    r0 = trk.step(s["t"][0], s["frames"][0], CAM, C_BC, s["C_nb"][0], tg)
+    assert r0["d1"].method == "DET", r0["d1"].detail
+    blank = np.full_like(s["frames"][0], 170)
+    for k in range(1, 4):
+        tg = {f"d{j + 1}": TargetInput(SELECT, s["rho_n"][k][j]) for j in range(n_targets)}
+        out = trk.step(s["t"][k], blank, CAM, C_BC, s["C_nb"][k], tg)
+    assert "TRACK_DELETED(3)" in out["d1"].detail
+    assert trk.states["d1"].n_det_fail == (1 if n_targets == 1 else 0)
