@@ -1,6 +1,6 @@
 """``reg_lock_px``: a track on background clutter is deleted (beyond the paper).
 
-The world-fixed scene of ``test_tracker_register`` (a textured ridge under a sky, at infinity)
+The world-fixed scene of ``vision_synth.ridge_panorama`` (a textured ridge under a sky, at infinity)
 holds a dark blob the size of the target — clutter, fixed in the world. At frame 0 the target
 is in front of it; then the target turns invisible (behind a cloud, in front of dark terrain)
 and the hinted relative position moves it 1.2 m a frame across the line of sight (~13 px at
@@ -15,8 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_tracker_register import _panorama
-from vision_synth import C_BC, camera, compose, euler, size_at, template_db
+from vision_synth import C_BC, camera, compose, euler, ridge_panorama, size_at, template_db, world_renderer
 
 from vision.params import TrackerParams
 from vision.tracker import TargetInput, TrackState, track_target
@@ -28,19 +27,13 @@ N = 8
 
 def _sequence(target_visible: bool, seed=7):
     rng = np.random.default_rng(seed)
-    grey = _panorama(rng)
-    H, W = CAM.height, CAM.width
-    vv, uu = np.mgrid[0:H, 0:W]
-    rays_c = CAM.unproject(np.stack([uu.ravel(), vv.ravel()], axis=1).astype(float))
+    view = world_renderer(ridge_panorama(rng), CAM, C_BC)
     rho0 = np.array([90.0, 0.0, -1.0])
     out = {k: [] for k in ("frames", "C_nb", "rho", "uv", "clutter")}
     for k in range(N):
         yaw, pitch = np.deg2rad(2.0 * np.sin(0.3 * k)), np.deg2rad(0.8 * np.sin(0.2 * k))
         C_true = euler(0.0, pitch, yaw)
-        r_n = rays_c @ (C_true @ C_BC).T
-        a = np.arctan2(r_n[:, 1], r_n[:, 0])
-        e = np.arctan2(-r_n[:, 2], np.hypot(r_n[:, 0], r_n[:, 1]))
-        bg = grey(a, e).reshape(H, W).astype(np.float32)
+        bg = view(C_true)
         rho = rho0 + np.array([0.0, 1.2 * k, 0.0])
         uv = CAM.project(C_BC.T @ C_true.T @ rho)
         clutter = CAM.project(C_BC.T @ C_true.T @ rho0)  # world-fixed, where the target began

@@ -10,10 +10,9 @@ a pixel, because the ridge moved in the image by the true rotation.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import pytest
-from vision_synth import C_BC, camera, compose, euler, size_at, template_db
+from vision_synth import C_BC, camera, compose, euler, ridge_panorama, size_at, template_db, world_renderer
 
 from vision.params import TrackerParams
 from vision.tracker import TargetInput, TrackState, track_target
@@ -23,37 +22,14 @@ SELECT = template_db()
 N = 12
 
 
-def _panorama(rng):
-    """Grey level as a function of (azimuth, elevation), rad: sky above a rough ridge."""
-    az = np.linspace(-0.6, 0.6, 1201)  # 1 mrad steps
-    ridge = cv2.GaussianBlur(rng.normal(0.0, 1.0, (1, az.size)).astype(np.float32), (0, 0), 6.0)
-    ridge = -0.035 + 0.01 * ridge.ravel() / ridge.std()  # ridge top, rad (below the target)
-    tex = cv2.GaussianBlur(rng.normal(0.0, 1.0, (600, az.size)).astype(np.float32), (0, 0), 2.0)
-    tex = 12.0 * tex / tex.std()
-
-    def grey(a, e):
-        i = np.clip(np.rint((a + 0.6) * 1000.0).astype(int), 0, az.size - 1)
-        j = np.clip(np.rint((0.3 - e) * 1000.0).astype(int), 0, 599)
-        ground = e < ridge[i]
-        return np.where(ground, 95.0 + tex[j, i], 185.0 + 30.0 * e)
-
-    return grey
-
-
 def _sequence(seed=5):
     rng = np.random.default_rng(seed)
-    grey = _panorama(rng)
-    H, W = CAM.height, CAM.width
-    vv, uu = np.mgrid[0:H, 0:W]
-    rays_c = CAM.unproject(np.stack([uu.ravel(), vv.ravel()], axis=1).astype(float))
+    view = world_renderer(ridge_panorama(rng), CAM, C_BC)
     out = {k: [] for k in ("frames", "C_nb", "rho", "uv")}
     for k in range(N):
         yaw, pitch = np.deg2rad(3.0 * np.sin(0.3 * k)), np.deg2rad(1.0 * np.sin(0.2 * k))
         C_true = euler(0.0, pitch, yaw)
-        r_n = rays_c @ (C_true @ C_BC).T
-        a = np.arctan2(r_n[:, 1], r_n[:, 0])
-        e = np.arctan2(-r_n[:, 2], np.hypot(r_n[:, 0], r_n[:, 1]))
-        bg = grey(a, e).reshape(H, W).astype(np.float32)
+        bg = view(C_true)
         rho = np.array([90.0, 6.0 * np.sin(0.2 * k), -1.0])
         uv = CAM.project(C_BC.T @ C_true.T @ rho)
         img = compose(bg, [tuple(uv)], rng, size_at(90.0), contrast=-70.0, noise=2.0, as_uint8=True)

@@ -1,7 +1,7 @@
 """``tm_out_reg_px``: a TM-outside match far from a registered prediction is refused (beyond
 the paper).
 
-The world-fixed ridge scene of ``test_tracker_register``; the target is started at frame 0
+The world-fixed ridge scene (``vision_synth.ridge_panorama``); the target is started at frame 0
 (``Tracker.start``) and then disappears (in front of dark terrain, behind a cloud), while a
 look-alike blob, fixed in the world, sits 60 px beside it: inside TM-outside's 3×-window
 search, outside TM-inside's window and the MF's. The registration puts the prediction on the
@@ -12,8 +12,7 @@ TM-outside refuses it (``tm_gated``), without it the track jumps onto the blob.
 from __future__ import annotations
 
 import numpy as np
-from test_tracker_register import _panorama
-from vision_synth import C_BC, camera, compose, euler, size_at, template_db
+from vision_synth import C_BC, camera, compose, euler, ridge_panorama, size_at, template_db, world_renderer
 
 from vision.params import TrackerParams
 from vision.tracker import TargetInput, Tracker
@@ -25,20 +24,14 @@ N = 4
 
 def _sequence(seed=9):
     rng = np.random.default_rng(seed)
-    grey = _panorama(rng)
-    H, W = CAM.height, CAM.width
-    vv, uu = np.mgrid[0:H, 0:W]
-    rays_c = CAM.unproject(np.stack([uu.ravel(), vv.ravel()], axis=1).astype(float))
+    view = world_renderer(ridge_panorama(rng), CAM, C_BC)
     rho = np.array([90.0, 0.0, -1.0])
     blob_n = np.array([90.0, 90.0 * 60.0 / 1000.0, -1.0])  # 60 px to the right at f = 1000
     out = {k: [] for k in ("frames", "C_nb", "uv", "blob")}
     for k in range(N):
         yaw = np.deg2rad(1.5 * np.sin(0.4 * k))
         C_true = euler(0.0, 0.0, yaw)
-        r_n = rays_c @ (C_true @ C_BC).T
-        a = np.arctan2(r_n[:, 1], r_n[:, 0])
-        e = np.arctan2(-r_n[:, 2], np.hypot(r_n[:, 0], r_n[:, 1]))
-        bg = grey(a, e).reshape(H, W).astype(np.float32)
+        bg = view(C_true)
         uv = CAM.project(C_BC.T @ C_true.T @ rho)
         blob = CAM.project(C_BC.T @ C_true.T @ blob_n)
         blobs = [tuple(blob)] + ([tuple(uv)] if k == 0 else [])

@@ -238,3 +238,38 @@ def start_track(seq: dict, params, select, cam=None):
                         "d1", TargetInput(select, seq["rho_n"][0][0]), params)
     assert s.mode == "track" and r.method == "DET"
     return s
+
+
+def ridge_panorama(rng: np.random.Generator):
+    """A world-fixed scene at infinity: grey level as a function of (azimuth, elevation), rad —
+    a sky gradient above a rough, textured ridge (its top ≈ 2° below the horizon)."""
+    az = np.linspace(-0.6, 0.6, 1201)  # 1 mrad steps
+    ridge = cv2.GaussianBlur(rng.normal(0.0, 1.0, (1, az.size)).astype(np.float32), (0, 0), 6.0)
+    ridge = -0.035 + 0.01 * ridge.ravel() / ridge.std()  # ridge top, rad (below the target)
+    tex = cv2.GaussianBlur(rng.normal(0.0, 1.0, (600, az.size)).astype(np.float32), (0, 0), 2.0)
+    tex = 12.0 * tex / tex.std()
+
+    def grey(a, e):
+        i = np.clip(np.rint((a + 0.6) * 1000.0).astype(int), 0, az.size - 1)
+        j = np.clip(np.rint((0.3 - e) * 1000.0).astype(int), 0, 599)
+        ground = e < ridge[i]
+        return np.where(ground, 95.0 + tex[j, i], 185.0 + 30.0 * e)
+
+    return grey
+
+
+def world_renderer(grey, cam, C_bc):
+    """``view(C_nb) -> ndarray (H, W) float32``: the scene ``grey(az, el)`` (rad) seen through
+    ``cam`` mounted by ``C_bc`` (camera → body) on a body of attitude ``C_nb`` (body → NED).
+    The pixel rays are unprojected once."""
+    H, W = cam.height, cam.width
+    vv, uu = np.mgrid[0:H, 0:W]
+    rays_c = cam.unproject(np.stack([uu.ravel(), vv.ravel()], axis=1).astype(float))
+
+    def view(C_nb):
+        r_n = rays_c @ (C_nb @ C_bc).T
+        a = np.arctan2(r_n[:, 1], r_n[:, 0])
+        e = np.arctan2(-r_n[:, 2], np.hypot(r_n[:, 0], r_n[:, 1]))
+        return grey(a, e).reshape(H, W).astype(np.float32)
+
+    return view
