@@ -1491,11 +1491,10 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                 steps.append(f"TM_OUT:tm_ambiguous({m.score:.3f}/{m.score2:.3f})")
                 last_reason = "tm_ambiguous"
             elif (registered is not None and params.tm_out_reg_px > 0
-                  and math.hypot(m.uv[0] - u_pr, m.uv[1] - v_pr) > params.tm_out_reg_px):
+                  and (d_px := math.hypot(m.uv[0] - u_pr, m.uv[1] - v_pr)) > params.tm_out_reg_px):
                 # (tm_out_reg_px: a registered prediction is good to a few px; a match that
                 # far from it was, on terrain, mostly clutter — docs/vision.md §8.0.16)
-                steps.append(f"TM_OUT:tm_gated({m.score:.3f});TM_GATE:far_registered("
-                             f"{math.hypot(m.uv[0] - u_pr, m.uv[1] - v_pr):.1f}px)")
+                steps.append(f"TM_OUT:tm_gated({m.score:.3f});TM_GATE:far_registered({d_px:.1f}px)")
                 last_reason = "tm_gated"
             else:
                 steps.append(f"TM_OUT:ok({m.score:.3f})")
