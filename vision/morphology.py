@@ -58,6 +58,7 @@ __all__ = [
     "BlobResult",
     "HAT_SHAPES",
     "hat_filter",
+    "is_attached",
     "line_hat_filter",
     "morphological_detect",
     "noise_sigma",
@@ -720,3 +721,66 @@ def morphological_detect(
     by_near = by_near or (use_near and snr_out < min_snr)
     return BlobResult(True, (float(cu_l), float(cv_l)), cov, 1, pol_used, int(counts[lab]),
                       snr_out, float(thr), None, near=by_near)
+
+
+def is_attached(image: np.ndarray, uv, polarity: str, reach_px: int,
+                valid_mask: np.ndarray | None = None) -> bool:
+    """Is a morphological candidate part of an extended structure of the image?
+
+    The grey levels around the candidate are cut halfway between its core (the darkest
+    pixel of the 3×3 at its centroid; the brightest for a bright candidate) and the local
+    background (the median of a 6-px ring at ``reach_px``); the candidate is *attached*
+    when the connected region of pixels beyond the cut that holds its core reaches
+    ``reach_px`` from it (Chebyshev distance) in some direction. A target seen against the
+    sky is an isolated region a few pixels across; a bump of a skyline, the tip of a ridge
+    or a cloud's edge, which the top/bottom-hat isolates just as well, is the end of a region
+    that goes on.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        The grey frame.
+    uv : (float, float)
+        The candidate's centroid, px.
+    polarity : {'dark', 'bright'}
+    reach_px : int
+        Half-size of the examined box, px.
+    valid_mask : ndarray of bool, shape (H, W), optional
+        Pixels that may belong to the region (a static mask's pixels never do).
+
+    Returns
+    -------
+    bool
+        False also when the box leaves no ring or the core is no darker (brighter) than the
+        background: nothing to test.
+    """
+    H, W = image.shape
+    x, y = int(round(float(uv[0]))), int(round(float(uv[1])))
+    if not (1 <= x < W - 1 and 1 <= y < H - 1):
+        return False
+    x0, x1, y0, y1 = max(0, x - reach_px), min(W, x + reach_px + 1), max(0, y - reach_px), \
+        min(H, y + reach_px + 1)
+    win = image[y0:y1, x0:x1].astype(np.float32)
+    if polarity == "bright":
+        win = -win
+    ring_w = 6
+    if win.shape[0] <= 2 * ring_w or win.shape[1] <= 2 * ring_w:
+        return False
+    ring = np.concatenate([win[:ring_w].ravel(), win[-ring_w:].ravel(),
+                           win[ring_w:-ring_w, :ring_w].ravel(), win[ring_w:-ring_w, -ring_w:].ravel()])
+    cx, cy = x - x0, y - y0
+    core3 = win[cy - 1:cy + 2, cx - 1:cx + 2]
+    dy, dx = np.unravel_index(int(np.argmin(core3)), core3.shape)
+    core = float(core3[dy, dx])
+    bg = float(np.median(ring))
+    if not bg > core:
+        return False
+    region = (win <= core + 0.5 * (bg - core)).astype(np.uint8)
+    if valid_mask is not None:
+        region &= np.asarray(valid_mask[y0:y1, x0:x1], dtype=np.uint8)
+    _, labels = cv2.connectedComponents(region, connectivity=4)
+    k = labels[cy - 1 + dy, cx - 1 + dx]
+    if k == 0:
+        return False
+    ys, xs = np.nonzero(labels == k)
+    return bool(max(np.abs(xs - cx).max(), np.abs(ys - cy).max()) >= reach_px)

@@ -393,6 +393,25 @@ class TrackerParams:
         the MF fixes beyond 18 px from the prediction, 86 % of the correct ones peaked at ≥ 20
         σ (a dark target against sky, after a manoeuvre the prediction missed), 83 % of the
         wrong ones below it (clutter just above ``mf_min_snr`` = 12).
+    mf_attach_px : float
+        Gate for a morphological candidate that is part of an extended structure, px (beyond
+        the paper; 0 = off). The bottom/top-hat isolates a bump of a skyline, a ridge's tip
+        or a cloud's edge as well as a target; such a candidate is the end of a region of
+        the image that goes on (:func:`vision.morphology.is_attached`: the grey levels cut
+        halfway between its core and the local background, the region holding the core
+        reaches ``mf_attach_reach_px`` from it). An attached candidate farther than this
+        from the tracking prediction is refused (``mf_attached``;
+        :func:`vision.tracker._mf_attach_gate`) unless it peaks at ``mf_attach_snr`` σ_BH or
+        more; TM-outside follows. On 221 simulated flights nearly every wrong MF fix was
+        attached (ft1 / ft2 / ft3: 8 / 56 / 48 of 8 / 61 / 53), against 5 / 19 / 13 % of the
+        right ones, and beyond 12 px below 25 σ the wrong ones were the majority (0 / 14 / 3
+        right against 2 / 24 / 17 wrong); docs/vision.md §8.0.17.
+    mf_attach_snr : float
+        ``mf_attach_px`` spares attached candidates at least this salient, σ_BH.
+    mf_attach_reach_px : int
+        Half-size of the box :func:`vision.morphology.is_attached` examines, px: a region that
+        reaches this far from the candidate is more than a target (the targets of the
+        presets span 4–16 px).
     tm_gate_px : float
         Consistency gate of TM-inside, px (beyond the paper; 0 = off, the paper's TM-inside).
         A TM-inside match farther than this from the tracking prediction is refused
@@ -616,6 +635,9 @@ class TrackerParams:
     tm_resolve_margin: float = 0.02
     mf_gate_px: float = 18.0
     mf_gate_snr: float = 20.0
+    mf_attach_px: float = 12.0
+    mf_attach_snr: float = 25.0
+    mf_attach_reach_px: int = 40
     tm_out_reg_px: float = 50.0
     tm_gate_px: float = 18.0
     tm_tie_g2: float = 0.8
@@ -664,7 +686,7 @@ class TrackerParams:
         positive = ("W_v_det", "W_u_tr", "W_v_tr", "N_d", "n_BH", "target_span_m",
                     "target_aspect", "tm_cov_scale", "mf_cov_scale", "tau_pix", "mf_max_blob_frac",
                     "det_candidates", "assoc_tol_px", "det_templates", "det_widen_after",
-                    "mf_chain_n", "reg_prior_px", "reg_lock_n")
+                    "mf_chain_n", "reg_prior_px", "reg_lock_n", "mf_attach_reach_px")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be > 0")
@@ -677,7 +699,8 @@ class TrackerParams:
                         "tr_innov_carry", "tm_resolve_margin", "mf_near_px", "mf_near_snr", "mf_near_chain",
                         "mf_near_cov_px",
                         "reg_innov_carry", "reg_min_score", "det_full_after", "reg_lock_px",
-                        "reg_lock_min_px", "reg_lock_sigma_px", "tm_out_reg_px")
+                        "reg_lock_min_px", "reg_lock_sigma_px", "tm_out_reg_px", "mf_attach_px",
+                        "mf_attach_snr")
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} must be >= 0")

@@ -32,6 +32,9 @@ and a ``reason``; nothing in a frame's data raises. Reasons:
                            (``mf_verify_min``, :func:`_mf_verify`)
 ``mf_gated``               the single candidate is faint and far from the prediction
                            (``mf_gate_px``, ``mf_gate_snr``, :func:`_mf_gate`)
+``mf_attached``            the single candidate is part of an extended structure (a skyline
+                           bump, a ridge's tip), faint and off the prediction
+                           (``mf_attach_px``, ``mf_attach_snr``, :func:`_mf_attach_gate`)
 ``mf_unconfirmed``         the single candidate would be the next of ``mf_chain_n`` MF fixes
                            in a row while the template fits nowhere in the window
                            (``mf_chain_gamma``; TM-outside follows)
@@ -109,7 +112,7 @@ from vision.hints import (
     window_box,
 )
 from vision.matching import MatchResult, grey_ncc_at, match_candidates, match_template
-from vision.morphology import morphological_detect, structuring_element_size, template_polarity
+from vision.morphology import is_attached, morphological_detect, structuring_element_size, template_polarity
 from vision.params import TrackerParams
 from vision.registration import register_background
 from vision.template import (
@@ -988,6 +991,29 @@ def _mf_gate(b, u_pr: float, v_pr: float, params: TrackerParams, steps: list):
     return replace(b, ok=False, reason="mf_gated")
 
 
+def _mf_attach_gate(frame: _Frame, b, u_pr: float, v_pr: float, params: TrackerParams,
+                    steps: list):
+    """``mf_attach_px``: refuse a candidate that is part of an extended structure (a skyline
+    bump, a ridge's tip: :func:`vision.morphology.is_attached`) unless it lies within ``mf_attach_px`` of the
+    prediction or peaks at ``mf_attach_snr`` σ_BH or more.
+
+    On the simulated flights nearly every wrong MF fix was such a candidate (ft1/ft2/ft3: 8 /
+    56 / 48 of 8 / 61 / 53), against 5 / 19 / 13 % of the right ones; far from the
+    prediction the wrong ones are the majority (docs/vision.md §8.0.17). Refused:
+    ``MF_ATTACH:far(<d>px/<snr>)`` in ``steps``, reason ``'mf_attached'``; TM-outside follows.
+    """
+    if not (np.isfinite(u_pr) and np.isfinite(v_pr)) or b.snr >= params.mf_attach_snr:
+        return b
+    d = float(np.hypot(b.uv[0] - u_pr, b.uv[1] - v_pr))
+    if d <= params.mf_attach_px:
+        return b
+    if not is_attached(frame.image, b.uv, b.polarity, params.mf_attach_reach_px,
+                       frame.valid_mask):
+        return b
+    steps.append(f"MF_ATTACH:far({d:.1f}px/{b.snr:.1f})")
+    return replace(b, ok=False, reason="mf_attached")
+
+
 def _tm_gate(frame: _Frame, tpl: np.ndarray, m: MatchResult, u_pr: float, v_pr: float,
              exp_wh, params: TrackerParams, steps: list) -> bool:
     """``tm_gate_px``: refuse a far, non-distinct TM-inside match that is unlike the template
@@ -1408,6 +1434,8 @@ def _track(state: TrackState, frame: _Frame, name: str, target: TargetInput,
                     b = _mf_search(frame, bounds, exp_wh, tpl, params, exclude, pick, 0.5, near)
             if b.ok and params.mf_gate_px > 0:
                 b = _mf_gate(b, u_pr, v_pr, params, steps)
+            if b.ok and params.mf_attach_px > 0:
+                b = _mf_attach_gate(frame, b, u_pr, v_pr, params, steps)
             # (mf_chain_gamma: after MF fixes in a row, the template must fit somewhere in
             # the window; an ambiguous or gated TM-inside match says nothing of where the
             # target is, a rival the grey levels pointed at, tm_rival_px, is evidence.)
