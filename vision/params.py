@@ -412,6 +412,15 @@ class TrackerParams:
         Half-size of the box :func:`vision.morphology.is_attached` examines, px: a region that
         reaches this far from the candidate is more than a target (the targets of the
         presets span 4–16 px).
+    det_attach_gamma : float
+        A detection peak below this γ is refused (``det_attached``, a failed search) when it
+        is part of an extended structure (:func:`vision.morphology.is_attached` with the
+        template's polarity and ``mf_attach_reach_px``; beyond the paper; 0 = off). The
+        detections that started wrong tracks on ft2/ft3 were mostly such peaks just above
+        τ_det on a skyline bump or a ridge's tip; a target touching the terrain matches its
+        sky-cut template far below τ_det, and an isolated peak is never refused. Of the
+        attached detections below 0.88 on 179 simulated ft2/ft3 flights, 23 were wrong and
+        15 right (isolated: 17 wrong of 1548); docs/vision.md §8.0.17.
     tm_gate_px : float
         Consistency gate of TM-inside, px (beyond the paper; 0 = off, the paper's TM-inside).
         A TM-inside match farther than this from the tracking prediction is refused
@@ -638,6 +647,7 @@ class TrackerParams:
     mf_attach_px: float = 12.0
     mf_attach_snr: float = 25.0
     mf_attach_reach_px: int = 40
+    det_attach_gamma: float = 0.88
     tm_out_reg_px: float = 50.0
     tm_gate_px: float = 18.0
     tm_tie_g2: float = 0.8
@@ -680,7 +690,7 @@ class TrackerParams:
                 raise ValueError(f"TrackerParams.{f.name}: {val!r} not in {_CHOICES[f.name]}")
         for name in ("tau_det", "tau_tr_in", "tau_tr_out", "tau_upd", "tm_raw_min",
                      "mf_tm_agree_min", "recenter_anchor_min", "mf_verify_min", "tm_gate_raw",
-                     "mf_grey_pick", "mf_chain_gamma"):
+                     "mf_grey_pick", "mf_chain_gamma", "det_attach_gamma"):
             if not -1.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"TrackerParams.{name}: {getattr(self, name)} not in [-1, 1]")
         positive = ("W_v_det", "W_u_tr", "W_v_tr", "N_d", "n_BH", "target_span_m",

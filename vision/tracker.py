@@ -32,6 +32,8 @@ and a ``reason``; nothing in a frame's data raises. Reasons:
                            (``mf_verify_min``, :func:`_mf_verify`)
 ``mf_gated``               the single candidate is faint and far from the prediction
                            (``mf_gate_px``, ``mf_gate_snr``, :func:`_mf_gate`)
+``det_attached``           the detection peak is below ``det_attach_gamma`` and part of an
+                           extended structure (:func:`vision.morphology.is_attached`)
 ``mf_attached``            the single candidate is part of an extended structure (a skyline
                            bump, a ridge's tip), faint and off the prediction
                            (``mf_attach_px``, ``mf_attach_snr``, :func:`_mf_attach_gate`)
@@ -744,6 +746,17 @@ def _detect_finish(state: TrackState, frame: _Frame, name: str, job: _DetJob, m:
                                  f"DET:below_threshold({m.score:.3f}){note}", *args, m.score)
         return failed, _none(frame, name, job.out_status, "target_at_border",
                              f"DET:target_at_border({m.score:.3f}){note}", *args, m.score)
+    # (det_attach_gamma: a peak not far above τ_det on the end of an extended structure — a
+    # skyline bump, a ridge's tip — was clutter more often than the target; docs/vision.md
+    # §8.0.17. A target touching the terrain matches its sky-cut template far below τ_det.)
+    if params.det_attach_gamma > 0 and m.score < params.det_attach_gamma:
+        pol = template_polarity(job.tpl)
+        if pol in ("dark", "bright") and is_attached(frame.image, m.uv, pol,
+                                                      params.mf_attach_reach_px,
+                                                      frame.valid_mask):
+            failed = replace(state, n_det_fail=state.n_det_fail + 1)
+            return failed, _none(frame, name, job.out_status, "det_attached",
+                                 f"DET:det_attached({m.score:.3f}){note}", *args, m.score)
     # Detected: the tracking template is cut from this image (paper Section 4.2, first line).
     tpl = job.tpl
     exp_wh = _expected_size(job.range_m, params, frame.camera)
