@@ -53,6 +53,8 @@ import cv2
 import numpy as np
 
 __all__ = [
+    "ATTACH_MIN_REACH_PX",
+    "ATTACH_RING_PX",
     "MF_COV_SCALE",
     "POLARITIES",
     "BlobResult",
@@ -723,38 +725,61 @@ def morphological_detect(
                       snr_out, float(thr), None, near=by_near)
 
 
+#: width of the background ring of :func:`is_attached`, px; its box must be wider than twice
+#: this, so ``reach_px`` ≥ ``ATTACH_MIN_REACH_PX``
+ATTACH_RING_PX = 6
+ATTACH_MIN_REACH_PX = ATTACH_RING_PX + 1
+
+
 def is_attached(image: np.ndarray, uv, polarity: str, reach_px: int,
                 valid_mask: np.ndarray | None = None) -> bool:
     """Is a morphological candidate part of an extended structure of the image?
 
     The grey levels around the candidate are cut halfway between its core (the darkest
     pixel of the 3×3 at its centroid; the brightest for a bright candidate) and the local
-    background (the median of a 6-px ring at ``reach_px``); the candidate is *attached*
-    when the connected region of pixels beyond the cut that holds its core reaches
-    ``reach_px`` from it (Chebyshev distance) in some direction. A target seen against the
-    sky is an isolated region a few pixels across; a bump of a skyline, the tip of a ridge
-    or a cloud's edge, which the top/bottom-hat isolates just as well, is the end of a region
-    that goes on.
+    background (the median of the ``ATTACH_RING_PX`` border of the ``2·reach_px + 1`` box
+    around it); the candidate is *attached* when the 4-connected region of pixels beyond the
+    cut that holds its core reaches ``reach_px`` from it (Chebyshev distance) in some
+    direction, or runs off the image where the box is cut by the image's edge. A target seen
+    against the sky is an isolated region a few pixels across; a bump of a skyline, the tip
+    of a ridge or a cloud's edge, which the top/bottom-hat isolates just as well, is the end
+    of a region that goes on.
 
     Parameters
     ----------
     image : ndarray, shape (H, W)
         The grey frame.
     uv : (float, float)
-        The candidate's centroid, px.
+        The candidate's centroid, px (pixel centres at integers, as everywhere in
+        :mod:`vision`).
     polarity : {'dark', 'bright'}
+        The candidate's polarity: darker or brighter than its background.
     reach_px : int
-        Half-size of the examined box, px.
+        Half-size of the examined box, px, at least ``ATTACH_MIN_REACH_PX``.
     valid_mask : ndarray of bool, shape (H, W), optional
-        Pixels that may belong to the region (a static mask's pixels never do).
+        ``False`` marks pixels that belong neither to the region nor to the background (a
+        static mask: burned-in text).
 
     Returns
     -------
     bool
-        False also when the box leaves no ring or the core is no darker (brighter) than the
-        background: nothing to test.
+        False also when the centroid is not finite or on the image's border, when fewer
+        than a third of the ring's pixels are valid, or when the core is no darker (brighter)
+        than the background: nothing to test.
+
+    Raises
+    ------
+    ValueError
+        ``polarity`` not 'dark' or 'bright'; ``reach_px`` below ``ATTACH_MIN_REACH_PX``.
     """
+    if polarity not in ("dark", "bright"):
+        raise ValueError(f"is_attached: polarity {polarity!r} must be 'dark' or 'bright'")
+    if int(reach_px) < ATTACH_MIN_REACH_PX:
+        raise ValueError(f"is_attached: reach_px {reach_px} must be >= {ATTACH_MIN_REACH_PX}")
+    reach_px = int(reach_px)
     H, W = image.shape
+    if not (np.isfinite(float(uv[0])) and np.isfinite(float(uv[1]))):
+        return False
     x, y = int(round(float(uv[0]))), int(round(float(uv[1])))
     if not (1 <= x < W - 1 and 1 <= y < H - 1):
         return False
@@ -763,24 +788,35 @@ def is_attached(image: np.ndarray, uv, polarity: str, reach_px: int,
     win = image[y0:y1, x0:x1].astype(np.float32)
     if polarity == "bright":
         win = -win
-    ring_w = 6
-    if win.shape[0] <= 2 * ring_w or win.shape[1] <= 2 * ring_w:
+    r = ATTACH_RING_PX
+    if win.shape[0] <= 2 * r or win.shape[1] <= 2 * r:
         return False
-    ring = np.concatenate([win[:ring_w].ravel(), win[-ring_w:].ravel(),
-                           win[ring_w:-ring_w, :ring_w].ravel(), win[ring_w:-ring_w, -ring_w:].ravel()])
+    ring_sel = np.ones(win.shape, bool)
+    ring_sel[r:-r, r:-r] = False
+    valid = None if valid_mask is None else np.asarray(valid_mask[y0:y1, x0:x1], dtype=bool)
+    if valid is not None:
+        n_ring = int(ring_sel.sum())
+        ring_sel &= valid
+        if 3 * int(ring_sel.sum()) < n_ring:
+            return False
     cx, cy = x - x0, y - y0
     core3 = win[cy - 1:cy + 2, cx - 1:cx + 2]
     dy, dx = np.unravel_index(int(np.argmin(core3)), core3.shape)
     core = float(core3[dy, dx])
-    bg = float(np.median(ring))
+    bg = float(np.median(win[ring_sel]))
     if not bg > core:
         return False
     region = (win <= core + 0.5 * (bg - core)).astype(np.uint8)
-    if valid_mask is not None:
-        region &= np.asarray(valid_mask[y0:y1, x0:x1], dtype=np.uint8)
+    if valid is not None:
+        region &= valid.astype(np.uint8)
     _, labels = cv2.connectedComponents(region, connectivity=4)
     k = labels[cy - 1 + dy, cx - 1 + dx]
     if k == 0:
         return False
     ys, xs = np.nonzero(labels == k)
-    return bool(max(np.abs(xs - cx).max(), np.abs(ys - cy).max()) >= reach_px)
+    if max(np.abs(xs - cx).max(), np.abs(ys - cy).max()) >= reach_px:
+        return True
+    # the box cut by the image's edge: a region running off the image goes on beyond it
+    h, w = win.shape
+    return bool((x0 == 0 and xs.min() == 0) or (x1 == W and xs.max() == w - 1)
+                or (y0 == 0 and ys.min() == 0) or (y1 == H and ys.max() == h - 1))

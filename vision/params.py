@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from vision.matching import SUBPIXEL_METHODS, TM_COV_SCALE
-from vision.morphology import HAT_SHAPES, MF_COV_SCALE, POLARITIES
+from vision.morphology import ATTACH_MIN_REACH_PX, HAT_SHAPES, MF_COV_SCALE, POLARITIES
 
 __all__ = ["RECENTER_METHODS", "BH_STATS", "TM_PREFILTERS", "TrackerParams"]
 
@@ -409,9 +409,9 @@ class TrackerParams:
     mf_attach_snr : float
         ``mf_attach_px`` spares attached candidates at least this salient, σ_BH.
     mf_attach_reach_px : int
-        Half-size of the box :func:`vision.morphology.is_attached` examines, px: a region that
-        reaches this far from the candidate is more than a target (the targets of the
-        presets span 4–16 px).
+        Half-size of the box :func:`vision.morphology.is_attached` examines, px, ≥ 7 (the box
+        holds a 6-px background ring): a region that reaches this far from the candidate is
+        more than a target (the targets of the presets span 4–16 px).
     det_attach_gamma : float
         A detection peak below this γ is refused (``det_attached``, a failed search) when it
         is part of an extended structure (:func:`vision.morphology.is_attached` with the
@@ -420,7 +420,8 @@ class TrackerParams:
         τ_det on a skyline bump or a ridge's tip; a target touching the terrain matches its
         sky-cut template far below τ_det, and an isolated peak is never refused. Of the
         attached detections below 0.88 on 179 simulated ft2/ft3 flights, 23 were wrong and
-        15 right (isolated: 17 wrong of 1548); docs/vision.md §8.0.17.
+        15 right (isolated: 17 wrong of 1548); docs/vision.md §8.0.17. A start at a known
+        position (:meth:`vision.tracker.Tracker.start`) is not gated.
     tm_gate_px : float
         Consistency gate of TM-inside, px (beyond the paper; 0 = off, the paper's TM-inside).
         A TM-inside match farther than this from the tracking prediction is refused
@@ -724,6 +725,10 @@ class TrackerParams:
             raise ValueError(f"TrackerParams.reg_patch_w/reg_patch_h/reg_radius_px: "
                              f"{self.reg_patch_w}/{self.reg_patch_h}/{self.reg_radius_px} must "
                              "be >= 3/3/2 px")
+        if self.mf_attach_reach_px < ATTACH_MIN_REACH_PX:
+            raise ValueError(f"TrackerParams.mf_attach_reach_px: {self.mf_attach_reach_px} "
+                             f"must be >= {ATTACH_MIN_REACH_PX} px (the box must hold its "
+                             "background ring)")
         if self.se_scale < 1.0:
             raise ValueError(f"TrackerParams.se_scale: {self.se_scale} must be >= 1 (the "
                              "element must not fit inside the target)")

@@ -27,13 +27,14 @@ and a ``reason``; nothing in a frame's data raises. Reasons:
 ``target_at_border``       best match or blob touches the image edge (the target may be cut)
 ``masked``                 every candidate position overlaps the static mask
 ``below_threshold``        γmax not above the threshold
+``det_attached``           the detection peak is below ``det_attach_gamma`` and part of an
+                           extended structure (:func:`vision.morphology.is_attached`); counts
+                           as a failed search (``det_widen``, ``det_full_after``)
 ``mf_none``, ``mf_ambiguous``  no / several morphological candidates
 ``mf_unverified``          the single candidate does not resemble the target
                            (``mf_verify_min``, :func:`_mf_verify`)
 ``mf_gated``               the single candidate is faint and far from the prediction
                            (``mf_gate_px``, ``mf_gate_snr``, :func:`_mf_gate`)
-``det_attached``           the detection peak is below ``det_attach_gamma`` and part of an
-                           extended structure (:func:`vision.morphology.is_attached`)
 ``mf_attached``            the single candidate is part of an extended structure (a skyline
                            bump, a ridge's tip), faint and off the prediction
                            (``mf_attach_px``, ``mf_attach_snr``, :func:`_mf_attach_gate`)
@@ -732,8 +733,13 @@ def _det_confirm(frame: _Frame, job: _DetJob, params: TrackerParams, exclude, ex
 
 
 def _detect_finish(state: TrackState, frame: _Frame, name: str, job: _DetJob, m: MatchResult,
-                   params: TrackerParams, note: str = "") -> tuple[TrackState, TrackResult]:
-    """Accept or reject the chosen detection peak (decision point "Detection check")."""
+                   params: TrackerParams, note: str = "", known_position: bool = False
+                   ) -> tuple[TrackState, TrackResult]:
+    """Accept or reject the chosen detection peak (decision point "Detection check").
+
+    ``known_position``: the peak was searched only around a given position
+    (:meth:`Tracker.start`), so ``det_attach_gamma`` does not apply — it refuses stripe peaks
+    on clutter, and a start is told where the target is."""
     args = (job.u_pr, job.v_pr, job.range_m)
     if not m.ok or not m.score > params.tau_det or m.at_image_border:
         failed = replace(state, n_det_fail=state.n_det_fail + 1)  # a stripe searched in vain
@@ -749,8 +755,8 @@ def _detect_finish(state: TrackState, frame: _Frame, name: str, job: _DetJob, m:
     # (det_attach_gamma: a peak not far above τ_det on the end of an extended structure — a
     # skyline bump, a ridge's tip — was clutter more often than the target; docs/vision.md
     # §8.0.17. A target touching the terrain matches its sky-cut template far below τ_det.)
-    if params.det_attach_gamma > 0 and m.score < params.det_attach_gamma:
-        pol = template_polarity(job.tpl)
+    if params.det_attach_gamma > 0 and m.score < params.det_attach_gamma and not known_position:
+        pol = template_polarity(job.tpl) if params.polarity == "auto" else params.polarity
         if pol in ("dark", "bright") and is_attached(frame.image, m.uv, pol,
                                                       params.mf_attach_reach_px,
                                                       frame.valid_mask):
@@ -1006,22 +1012,38 @@ def _mf_gate(b, u_pr: float, v_pr: float, params: TrackerParams, steps: list):
 
 def _mf_attach_gate(frame: _Frame, b, u_pr: float, v_pr: float, params: TrackerParams,
                     steps: list):
-    """``mf_attach_px``: refuse a candidate that is part of an extended structure (a skyline
-    bump, a ridge's tip: :func:`vision.morphology.is_attached`) unless it lies within ``mf_attach_px`` of the
-    prediction or peaks at ``mf_attach_snr`` σ_BH or more.
+    """``mf_attach_px``: refuse a faint candidate off the prediction that is part of an
+    extended structure (a skyline bump, a ridge's tip: :func:`vision.morphology.is_attached`).
 
-    On the simulated flights nearly every wrong MF fix was such a candidate (ft1/ft2/ft3: 8 /
-    56 / 48 of 8 / 61 / 53), against 5 / 19 / 13 % of the right ones; far from the
-    prediction the wrong ones are the majority (docs/vision.md §8.0.17). Refused:
-    ``MF_ATTACH:far(<d>px/<snr>)`` in ``steps``, reason ``'mf_attached'``; TM-outside follows.
+    Nearly every wrong MF fix left after ``mf_gate_px`` was such a candidate, the target
+    invisible in front of the terrain just below it (docs/vision.md §8.0.17; the figures are
+    in :class:`vision.params.TrackerParams`).
+
+    Parameters
+    ----------
+    frame : _Frame
+    b : BlobResult
+        The accepted candidate (``b.ok``): centroid ``uv``, px; ``snr``, σ_BH; ``polarity``.
+    u_pr, v_pr : float
+        Tracking prediction, px; NaN: no gate.
+    params : TrackerParams
+        ``mf_attach_px`` (px), ``mf_attach_snr`` (σ_BH), ``mf_attach_reach_px`` (px).
+    steps : list of str
+        The frame's ``detail`` steps; a refusal appends ``MF_ATTACH:far(<d>px/<snr>)``.
+
+    Returns
+    -------
+    BlobResult
+        ``b`` itself (within ``mf_attach_px``, at least ``mf_attach_snr``, or isolated), or a
+        copy with ``ok=False``, reason ``'mf_attached'``; TM-outside follows.
     """
     if not (np.isfinite(u_pr) and np.isfinite(v_pr)) or b.snr >= params.mf_attach_snr:
         return b
     d = float(np.hypot(b.uv[0] - u_pr, b.uv[1] - v_pr))
     if d <= params.mf_attach_px:
         return b
-    if not is_attached(frame.image, b.uv, b.polarity, params.mf_attach_reach_px,
-                       frame.valid_mask):
+    if b.polarity not in ("dark", "bright") or not is_attached(
+            frame.image, b.uv, b.polarity, params.mf_attach_reach_px, frame.valid_mask):
         return b
     steps.append(f"MF_ATTACH:far({d:.1f}px/{b.snr:.1f})")
     return replace(b, ok=False, reason="mf_attached")
@@ -2090,7 +2112,8 @@ class Tracker:
         The start that classical single-object trackers get (a hand-drawn or ground-truth
         box): the detector's template (``target.select_template`` at the hinted range) is
         matched within ``±search_px`` of ``uv`` instead of over the stripe, and the usual
-        detection check (γmax > τ_det) and template cut follow. Any previous track of
+        detection check (γmax > τ_det; not ``det_attach_gamma``, which refuses stripe peaks
+        on clutter) and template cut follow. Any previous track of
         ``name`` is replaced. Failures return a result with a reason, as :meth:`step` does.
 
         Parameters
@@ -2123,7 +2146,7 @@ class Tracker:
         job = replace(job, bounds=(u - search_px, u + search_px, v - search_px, v + search_px))
         m, job, note = _det_match(frame, job, self.params)
         self._states[name], res = _detect_finish(state, frame, name, job, m, self.params,
-                                                 note + ":start")
+                                                 note + ":start", known_position=True)
         return res
 
     def _anchor(self, res: TrackResult, frame: _Frame, target: TargetInput):

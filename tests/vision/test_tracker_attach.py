@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from vision_synth import C_BC, background, camera, compose, make_sequence, start_track, template_db
 
-from vision.morphology import BlobResult, is_attached
+from vision.morphology import ATTACH_MIN_REACH_PX, BlobResult, is_attached
 from vision.params import TrackerParams
 from vision.tracker import TargetInput, _Frame, _mf_attach_gate, track_target
 
@@ -70,8 +70,33 @@ def test_the_reach_and_a_static_mask_bound_the_region():
 def test_nothing_to_test_is_not_attached():
     flat = np.full((100, 100), 120, np.uint8)
     assert not is_attached(flat, (50.0, 50.0), "dark", 40)  # core no darker than the ring
-    assert not is_attached(flat, (0.0, 50.0), "dark", 40)  # centroid on the border
-    assert not is_attached(flat[:10], (50.0, 5.0), "dark", 40)  # no ring fits
+    sky = _skyline((200, 300), (150.0, 100.0))
+    assert is_attached(sky, (150.0, 100.0), "dark", 40)
+    assert not is_attached(sky, (0.0, 100.0), "dark", 40)  # centroid on the border
+    assert not is_attached(sky, (float("nan"), 100.0), "dark", 40)
+    # 12 rows: the box cannot hold the 6-px ring above and below (attached without that guard)
+    assert not is_attached(sky[94:106], (150.0, 6.0), "dark", 40)
+    # a valid ring of less than a third: no background to cut against
+    valid = np.zeros(sky.shape, bool)
+    valid[95:106, 140:161] = True
+    assert not is_attached(sky, (150.0, 100.0), "dark", 40, valid)
+
+
+def test_a_structure_running_off_the_image_is_attached():
+    """Near the edge the box is cut by the image: reaching the edge counts as reaching."""
+    img = _isolated((200, 300), (150.0, 12.0))
+    assert not is_attached(img, (150.0, 12.0), "dark", 40)
+    img[:13, 146:155] = 60  # a dark band from the top edge down to the blob
+    assert is_attached(img, (150.0, 12.0), "dark", 40)
+
+
+def test_bad_arguments_are_named():
+    img = _skyline((200, 300), (150.0, 100.0))
+    with pytest.raises(ValueError, match="polarity"):
+        is_attached(img, (150.0, 100.0), "both", 40)
+    with pytest.raises(ValueError, match="reach_px"):
+        is_attached(img, (150.0, 100.0), "dark", ATTACH_MIN_REACH_PX - 1)
+    assert is_attached(img, (150.0, 100.0), "dark", ATTACH_MIN_REACH_PX)
 
 
 # ------------------------------------------------------------------ in the tracker
@@ -148,3 +173,5 @@ def test_parameters_are_validated():
         TrackerParams(mf_attach_px=-1.0)
     with pytest.raises(ValueError, match="mf_attach_reach_px"):
         TrackerParams(mf_attach_reach_px=0)
+    with pytest.raises(ValueError, match="mf_attach_reach_px"):
+        TrackerParams(mf_attach_reach_px=ATTACH_MIN_REACH_PX - 1)
