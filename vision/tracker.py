@@ -756,7 +756,8 @@ def _detect_finish(state: TrackState, frame: _Frame, name: str, job: _DetJob, m:
     # skyline bump, a ridge's tip — was clutter more often than the target; docs/vision.md
     # §8.0.17. A target touching the terrain matches its sky-cut template far below τ_det.)
     if params.det_attach_gamma > 0 and m.score < params.det_attach_gamma and not known_position:
-        pol = template_polarity(job.tpl) if params.polarity == "auto" else params.polarity
+        pol = params.polarity if params.polarity in ("dark", "bright") else \
+            template_polarity(job.tpl)
         if pol in ("dark", "bright") and is_attached(frame.image, m.uv, pol,
                                                       params.mf_attach_reach_px,
                                                       frame.valid_mask):
